@@ -109,11 +109,31 @@ def test_where_the_error_lives(mc):
     assert (g.loc[have, "pos_vert_m_p95"].to_numpy() <= worst + 1e-12).all()
 
 
+def test_impact_statistics_against_truth(mc):
+    # every drop's impact point is scored, and the same drops' true points give the truth's
+    # statistics about the same kind of centre; the percentiles of radial distances move by at
+    # most twice the largest point error (point + mean-point shift), so a few metres at most
+    imp = mc.impact
+    assert imp["estimated"]["n_drops"] == imp["truth"]["n_drops"] == N
+    assert imp["estimated"]["cep_centre"] == imp["truth"]["cep_centre"]
+    assert imp["mpi_offset_m"] < 2.0
+    assert abs(imp["estimated"]["cep_m"] - imp["truth"]["cep_m"]) < 3.0
+    assert abs(imp["estimated"]["r95_m"] - imp["truth"]["r95_m"]) < 3.0
+    assert imp["truth"]["cep_m"] > 0.0
+
+
 def test_files_written(tmp_path, mc):
     out = write_montecarlo(tmp_path / "mc", mc)
     names = sorted(p.name for p in out.iterdir())
-    assert names == ["montecarlo.json", "montecarlo.png", "montecarlo_drops.csv"]
+    assert names == [
+        "montecarlo.json",
+        "montecarlo.png",
+        "montecarlo_drops.csv",
+        "montecarlo_impact.png",
+    ]
     doc = json.loads((out / "montecarlo.json").read_text())
+    assert doc["impact"]["estimated"]["cep_m"] == pytest.approx(mc.impact["estimated"]["cep_m"])
+    assert doc["impact"]["truth"]["n_drops"] == N
     assert doc["n"] == N and doc["seeds"] == mc.seeds and doc["imu"] == "tactical"
     h = doc["phase_stats"]["exit_to_gps"]["pos_horiz_m"]
     assert h["rms"] == pytest.approx(mc.phase_stats["exit_to_gps"]["pos_horiz_m"]["rms"])

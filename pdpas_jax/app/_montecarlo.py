@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
+from pyproj import Geod
 
 from .._data.io import _json_writer, _table_writer
 from ._analysis import QUANTITIES
@@ -42,9 +43,13 @@ from ._campaign import CampaignResult, process_campaign
 from ._campaign_report import (
     ERROR_PHASES,
     TABLE_QUANTITIES,
+    campaign_impact_statistics,
     campaign_table,
     error_column,
+    impact_figure,
 )
+from ._coords import Target
+from ._impact import impact_point, impact_statistics
 from ._paths import OutputSet
 from ._plotting import DPI
 from ._plotting import EVENT_STYLES as _EVENTS
@@ -57,11 +62,13 @@ __all__ = [
     "run_montecarlo",
     "phase_statistics",
     "error_growth",
+    "impact_comparison",
     "montecarlo_figure",
     "write_montecarlo",
     "montecarlo_command",
 ]
 
+_GEOD = Geod(ellps="WGS84")
 BIN_S = 0.5  # s: width of the time-since-exit bins
 #: Quantities of the error-growth grid -> the sigma columns whose root sum square is its sigma.
 GROWTH_QUANTITIES: dict[str, tuple[str, ...]] = {
@@ -93,6 +100,8 @@ class MonteCarloResult:
         events: mean detected ``exit``, ``opening_shock``, ``gps_acquired``, ``impact`` in s
             since the true exit (NaN where never detected), and ``n_<event>`` drops detected.
         timings: seconds: ``simulate``, ``process``, ``statistics``.
+        impact: `impact_comparison`: the campaign's impact statistics from the solutions next
+            to the same from the simulator's true impact points (None: no drop has both).
     """
 
     scenario: str
@@ -107,6 +116,7 @@ class MonteCarloResult:
     per_drop_growth: dict[str, np.ndarray]
     events: dict[str, float]
     timings: dict[str, float] = field(default_factory=dict)
+    impact: dict[str, Any] | None = None
 
 
 def _validate(scenario: str, preset: str, n: int, duration: str) -> None:
@@ -247,6 +257,53 @@ def error_growth(
     return pd.DataFrame(out), per_drop
 
 
+def impact_comparison(table: pd.DataFrame, sims: dict[str, Any]) -> dict[str, Any] | None:
+    """The campaign's impact statistics from the solutions against the simulator's truth.
+
+    The estimated statistics are `campaign_impact_statistics` of the table (scored about the
+    common target, else about the mean point of impact); the true ones are `impact_statistics`
+    of the true impact points (the truth trajectory at the simulator's ``t_impact``, through the
+    same `impact_point`) of the same drops about the same centre: the target, else the true
+    points' own mean point of impact, so that both CEPs measure the same thing.
+
+    Args:
+        table: from `campaign_table`.
+        sims: drop name -> its `pdpas_jax.SimulatedDrop`.
+
+    Returns:
+        ``{"estimated": {...}, "truth": {...}, "cep_rel_error", "r95_rel_error",
+        "mpi_offset_m"}`` (the horizontal distance between the two mean points of impact), or
+        None when no drop has an estimated impact point.
+    """
+    est = campaign_impact_statistics(table)
+    if est is None:
+        return None
+    tgt = est.get("target")
+    target = (
+        None
+        if tgt is None
+        else Target(tgt["lat_deg"], tgt["lon_deg"], None, tuple(tgt["radius_m"] or ()))
+    )
+    lat, lon = [], []
+    for name in est["drops"]:
+        sim = sims[name]
+        p = impact_point(sim.drop.truth, float(sim.truth["t_impact"]))
+        lat.append(p["lat_deg"])
+        lon.append(p["lon_deg"])
+    true = impact_statistics(lat, lon, target)
+    m_est, m_true = est["mean_point_of_impact"], true["mean_point_of_impact"]
+    _, _, d = _GEOD.inv(m_est["lon_deg"], m_est["lat_deg"], m_true["lon_deg"], m_true["lat_deg"])
+    keep = ("n_drops", "cep_m", "r95_m", "cep_centre", "mean_point_of_impact",
+            "dispersion_ellipse")  # fmt: skip
+    return {
+        "estimated": est,
+        "truth": {k: true[k] for k in keep},
+        "cep_rel_error": abs(est["cep_m"] / true["cep_m"] - 1.0) if true["cep_m"] else math.nan,
+        "r95_rel_error": abs(est["r95_m"] / true["r95_m"] - 1.0) if true["r95_m"] else math.nan,
+        "mpi_offset_m": float(d),
+    }
+
+
 def run_montecarlo(
     scenario: str,
     preset: str,
@@ -338,6 +395,7 @@ def run_montecarlo(
         v = np.asarray(v, np.float64)
         events[k] = float(np.nanmean(v)) if np.isfinite(v).any() else math.nan
         events[f"n_{k}"] = int(np.isfinite(v).sum())
+    impact = impact_comparison(table, {n: s for n, (_, s) in by_name.items()})
     timings = {
         "simulate": t_sim,
         "process": t_proc,
@@ -356,6 +414,7 @@ def run_montecarlo(
         per_drop_growth=per_drop,
         events=events,
         timings=timings,
+        impact=impact,
     )
 
 
@@ -455,13 +514,16 @@ def _summary(mc: MonteCarloResult) -> dict[str, Any]:
             "columns": {c: g[c].tolist() for c in g.columns},
         },
         "timings_s": {**mc.timings, **{f"campaign_{k}": v for k, v in mc.campaign.timings.items()}},
+        "impact": mc.impact,
     }
 
 
 def write_montecarlo(out_dir: str | os.PathLike, mc: MonteCarloResult) -> Path:
     """Write ``montecarlo.json`` (settings, per-phase statistics, the error-growth grid, mean
-    events, timings; NaN as null), ``montecarlo_drops.csv`` (`MonteCarloResult.table`) and
-    ``montecarlo.png`` (`montecarlo_figure`) into ``out_dir``, all or nothing: the three are
+    events, timings, the impact statistics against truth; NaN as null),
+    ``montecarlo_drops.csv`` (`MonteCarloResult.table`), ``montecarlo.png``
+    (`montecarlo_figure`) and, where drops have impact points, ``montecarlo_impact.png``
+    (`impact_figure` of the estimated points) into ``out_dir``, all or nothing: the files are
     built in a staging folder inside ``out_dir`` and moved into place together under the
     folder's lock (`pdpas_jax.app._paths.OutputSet`), so an interrupted run leaves the earlier
     files and two runs on one folder end with one run's three files. Returns ``out_dir``."""
@@ -470,6 +532,8 @@ def write_montecarlo(out_dir: str | os.PathLike, mc: MonteCarloResult) -> Path:
         montecarlo_figure(mc, outs.path("montecarlo.png"))
         _json_writer(_summary(mc))(outs.path("montecarlo.json"))
         _table_writer(mc.table)(outs.path("montecarlo_drops.csv"))
+        if mc.impact is not None:
+            impact_figure(mc.impact["estimated"], outs.path("montecarlo_impact.png"))
         outs.publish()
     return out
 
@@ -510,7 +574,14 @@ def montecarlo_command(args: argparse.Namespace) -> int:
     print_phase_table(mc)
     for name, reason in mc.campaign.failures.items():
         print(f"failed: {name}: {reason}")
+    if mc.impact is not None:
+        e, t = mc.impact["estimated"], mc.impact["truth"]
+        print(
+            f"\nimpact: CEP {e['cep_m']:.2f} m (truth {t['cep_m']:.2f} m), R95 {e['r95_m']:.2f} m "
+            f"(truth {t['r95_m']:.2f} m), about the {e['cep_centre'].replace('_', ' ')}"
+        )
     print(f"\ndone in {time.perf_counter() - t0:.1f} s")
-    for f in ("montecarlo.json", "montecarlo_drops.csv", "montecarlo.png"):
+    files = ["montecarlo.json", "montecarlo_drops.csv", "montecarlo.png"]
+    for f in files + (["montecarlo_impact.png"] if mc.impact is not None else []):
         print(f"  {out / f}")
     return 0
