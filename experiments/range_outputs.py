@@ -47,8 +47,13 @@ GEOD = Geod(ellps="WGS84")
 DZ = (32.84, -114.39, 65.0)  # the drop zone's impact point: origin and target of every drop
 
 
+RECEIVER = "modern"  # the simulator's GPS receiver model (pdpas_jax.GpsModel.modern)
+
+
 def one_drop(scenario: str, seed: int, tgt: Target) -> dict:
-    sim = pj.simulate_drop(scenario, "tactical", seed=seed, duration="short", origin=DZ)
+    sim = pj.simulate_drop(
+        scenario, "tactical", seed=seed, duration="short", origin=DZ, receiver=RECEIVER
+    )
     drop, truth = sim.drop, sim.truth
     result = process_drop(drop, ("best",), progress=None, log=StepLog(None))
     traj = result.frames["best"].copy()
@@ -168,6 +173,7 @@ def main(argv=None) -> int:
     extra = {
         "scenario": args.scenario,
         "imu": "tactical",
+        "receiver": RECEIVER,
         "drops": n,
         "wall_s": time.perf_counter() - t0,
         "impact_err_m": {
