@@ -43,7 +43,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
-from scipy.stats import chi2
+from scipy.special import gammaincinv
 
 from .._core.rotation import dcm_from_quat
 from .._core.state import Imu, NavState
@@ -416,9 +416,15 @@ def place_fixes(t_steps: Array, t_prev: Array, valid: Array, gps: GpsFixes):
     return fields, jnp.where(ok, k, -1).astype(jnp.int32)
 
 
+def _chi2_ppf(p: float, dof: int) -> float:
+    # scipy.stats.chi2.ppf's own formula, bit for bit: importing scipy.stats costs a second
+    # of every process's start (scipy.special is a fraction of that).
+    return float(2.0 * gammaincinv(dof / 2.0, p))
+
+
 def _chi2_table(gate_probability: float | None) -> Array:
     if gate_probability is None:
         return jnp.full(4, jnp.inf)
     if not 0.0 < gate_probability < 1.0:
         raise ValueError(f"gate_probability must be in (0, 1), got {gate_probability!r}")
-    return jnp.asarray([np.inf] + [float(chi2.ppf(gate_probability, k)) for k in (1, 2, 3)])
+    return jnp.asarray([np.inf] + [_chi2_ppf(gate_probability, k) for k in (1, 2, 3)])

@@ -22,6 +22,7 @@ from .._estimation.noise import (
     initial_covariance,
 )
 from .._estimation.step import DEFAULT_GATE_PROBABILITY
+from . import _executables
 from ._flight import gap_growth, seam_indices
 from ._initial import InitialConditions
 from ._records import FIX_BUCKET, SHAPE_BUCKET, Solution, pad_imu, trim
@@ -46,9 +47,6 @@ def _filter_fixes(drop: Drop, t_from: float):
     return fixes_from_drop(drop, t_from, after=True, bucket=FIX_BUCKET)
 
 
-_filter_and_smooth_jit = None
-
-
 GATE_FAILURE_FRACTION = 0.5  # above this share of rejected fixes the gate is lifted
 
 
@@ -69,6 +67,17 @@ def _filter_and_smooth(
         decimation=decimation,
     )
     return forward, mr_smooth(forward)
+
+
+# Jitted once (static: the gate switch and the decimation); called through the stored
+# executables of _executables, so a warm process neither traces nor lowers it.
+_filter_and_smooth_jit = jax.jit(_filter_and_smooth, static_argnames=("gate", "decimation"))
+
+
+def _run_filter(*args, gate=True, decimation=BEST_DECIMATION):
+    return _executables.call(
+        "best_filter_and_smooth", _filter_and_smooth_jit, *args, gate=gate, decimation=decimation
+    )
 
 
 def filter_initial_covariance(ic: InitialConditions, bias_sigma: tuple) -> jax.Array:
@@ -140,18 +149,11 @@ def run_best(
 ) -> Solution:
     """Error-state EKF (27 states: scale factors and misalignments too; multi-rate covariance)
     with GPS blending after exit, then the fixed-interval smoother."""
-    global _filter_and_smooth_jit
-
-    if _filter_and_smooth_jit is None:
-        _filter_and_smooth_jit = jax.jit(
-            _filter_and_smooth, static_argnames=("gate", "decimation")
-        )
-
     inp = best_inputs(drop, imu, ic, errors, bias_sigma, events)
     args = (inp.initial, inp.cov0, inp.imu, inp.fixes, inp.noise, inp.lever, inp.errors)
     dec = max_decimation(inp.imu.t[: inp.n], inp.fixes.t, BEST_DECIMATION)
     forward, smooth = log.run(
-        "best: EKF forward + RTS smoother", _filter_and_smooth_jit, *args, decimation=dec
+        "best: EKF forward + RTS smoother", _run_filter, *args, decimation=dec
     )
     # Recovery: a coast that drifted further than the covariance admits makes the chi-square
     # gate reject every fix after the outage, and the filter never recovers. When most fixes
@@ -160,7 +162,7 @@ def run_best(
     if gate_lifted:
         forward, smooth = log.run(
             "best: EKF + RTS again without the gate",
-            _filter_and_smooth_jit,
+            _run_filter,
             *args,
             gate=False,
             decimation=dec,
@@ -247,9 +249,6 @@ def run_best_flight(drop, imu, ic, errors, bias_sigma, events, log, gaps) -> tup
     seams = seam_indices(t, gaps)
     if not seams:
         return run_best(drop, imu, ic, errors, bias_sigma, events, log)
-    global _filter_and_smooth_jit
-    if _filter_and_smooth_jit is None:
-        _filter_and_smooth_jit = jax.jit(_filter_and_smooth, static_argnames=("gate",))
     bounds = [0] + [k for k, _ in seams] + [t.size - 1]
     lengths = [b - a + 1 for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
     L = -(-max(lengths) // SHAPE_BUCKET) * SHAPE_BUCKET
@@ -272,13 +271,13 @@ def run_best_flight(drop, imu, ic, errors, bias_sigma, events, log, gaps) -> tup
         inp = inp._replace(fixes=fixes, n=n)
         args = (inp.initial, inp.cov0, inp.imu, inp.fixes, inp.noise, inp.lever, inp.errors)
         forward, smooth = log.run(
-            f"best: segment {i + 1}: EKF + RTS", _filter_and_smooth_jit, *args
+            f"best: segment {i + 1}: EKF + RTS", _run_filter, *args
         )
         lifted = gate_failed(inp.fixes, forward.fix_updates.rejected)
         if lifted:
             forward, smooth = log.run(
                 f"best: segment {i + 1}: again without the gate",
-                _filter_and_smooth_jit,
+                _run_filter,
                 *args,
                 gate=False,
             )

@@ -302,8 +302,12 @@ def _listen() -> None:
 
 
 def _dump_statistics(path: Path) -> None:
+    from ._executables import executable_counts
+
     try:
-        path.write_text(json.dumps(asdict(cache_statistics()), indent=1))
+        stats = asdict(cache_statistics())
+        stats["executables"] = executable_counts()  # whole programs loaded without tracing
+        path.write_text(json.dumps(stats, indent=1))
     except OSError:
         pass
 
@@ -330,6 +334,11 @@ def cache_statistics() -> CacheStatistics:
 def track_compilations() -> None:
     """Start counting compilations (:func:`cache_statistics`) without enabling the cache."""
     _listen()
+
+
+def cache_folder() -> Path | None:
+    """The folder :func:`enable_compilation_cache` put the cache in (``None``: not enabled)."""
+    return _enabled_dir
 
 
 def enable_compilation_cache(path: str | os.PathLike | None = None) -> Path | None:
@@ -365,6 +374,7 @@ def enable_compilation_cache(path: str | os.PathLike | None = None) -> Path | No
 __all__ = [
     "CacheStatistics",
     "CacheWarning",
+    "cache_folder",
     "cache_root",
     "cache_statistics",
     "enable_compilation_cache",

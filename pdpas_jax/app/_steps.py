@@ -17,11 +17,14 @@ class StepLog:
     steps: list[dict] = field(default_factory=list)
 
     def run(self, name: str, fn, *args, **kwargs):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         out = fn(*args, **kwargs)
         jax.block_until_ready(out) if _is_jax(out) else None
         dt = time.perf_counter() - t0
-        self.steps.append({"step": name, "seconds": round(dt, 4)})
+        # CPU seconds of the process (all threads): on a shared machine the wall time also
+        # counts waiting for a core.
+        cpu = time.process_time() - c0
+        self.steps.append({"step": name, "seconds": round(dt, 4), "cpu_seconds": round(cpu, 4)})
         if self.progress:
             self.progress(f"  {name:<46s} {dt:7.2f} s")
         return out
