@@ -206,8 +206,7 @@ def fit_rigging(
     if sel.sum() < 5 or tb.size < 10:
         raise ValueError(f"too few clinometer readings or 1553 samples before t = {t_end} s")
     accel = np.gradient(vel, tb, axis=0)
-    g_n = np.asarray(pj.gravity_n(jnp.asarray(np.deg2rad(pos[:, 0])), jnp.asarray(pos[:, 2])))
-    C_na = np.asarray(pj.dcm_from_rpy(jnp.asarray(ang)))
+    g_n, C_na = (np.asarray(x) for x in _bus_frames(np.deg2rad(pos[:, 0]), pos[:, 2], ang))
     h = np.einsum("kji,kj->ki", C_na, accel - g_n)
     # First-order low-pass, exact for a piecewise-constant input between bus samples.
     a = np.exp(-np.diff(tb, prepend=tb[0]) / tilt_time_constant_s)
@@ -227,19 +226,34 @@ def fit_rigging(
     prior = jnp.asarray(prior_sigma_deg, jnp.float64) * DEG
     x, J, r = _solve_rigging(jnp.asarray(h_at), jnp.asarray(tilt), tilt_noise_deg * DEG, prior[:2])
     n = tilt.shape[0]
-    unc = gauss_newton_uncertainty(J[: 2 * n], r[: 2 * n], jnp.asarray(2.0 * n), prior[:2])
-    # The residuals are correlated over the aircraft's wobble (seconds), not white: scale the
-    # Gauss-Newton sigma by the residual level and by the readings per correlation time.
+    # The residuals are correlated over the aircraft's wobble (seconds), not white: the
+    # Gauss-Newton sigma is scaled by the residual level and by the readings per correlation
+    # time (see _rigging_fit).
     per_corr = max(1.0, correlation_s * n / max(float(np.ptp(tt[sel])), 1e-3))
+    rpy, sigma, sigma_data, rms = _rigging_fit(
+        x, J, r, prior, per_corr, tilt_noise_deg, tilt_bias_sigma_deg * DEG
+    )
+    return RiggingFit(rpy, sigma, sigma_data, rms, int(n))
+
+
+@jax.jit
+def _bus_frames(lat_rad, h_m, rpy):
+    """Gravity (K, 3) and aircraft attitude (K, 3, 3) at the bus samples, in one program."""
+    return pj.gravity_n(lat_rad, h_m), pj.dcm_from_rpy(rpy)
+
+
+@jax.jit
+def _rigging_fit(x, J, r, prior, per_corr, tilt_noise_deg, tilt_bias_sigma):
+    m = J.shape[0] - 2  # 2 n residual rows of the readings, then the 2 prior rows
+    unc = gauss_newton_uncertainty(J[:m], r[:m], jnp.asarray(float(m)), prior[:2])
     scale = jnp.sqrt(jnp.maximum(unc.reduced_chi2, 1.0) * per_corr)
-    rp_sigma = jnp.sqrt((unc.sigma * scale) ** 2 + (tilt_bias_sigma_deg * DEG) ** 2)
-    rms = jnp.sqrt(jnp.mean(r[: 2 * n] ** 2)) * tilt_noise_deg
-    return RiggingFit(
+    rp_sigma = jnp.sqrt((unc.sigma * scale) ** 2 + tilt_bias_sigma**2)
+    rms = jnp.sqrt(jnp.mean(r[:m] ** 2)) * tilt_noise_deg
+    return (
         jnp.concatenate([x, jnp.zeros(1)]),
         jnp.concatenate([rp_sigma, prior[2:]]),
         jnp.concatenate([unc.sigma_data * scale, jnp.full(1, jnp.inf)]),
         rms,
-        int(n),
     )
 
 
@@ -286,21 +300,36 @@ def aircraft_initial_state(
         given = (0.0, 0.0, 0.0) if isinstance(rigging, str) else rigging
         rig = jnp.asarray(given, jnp.float64) * DEG
         rig_sigma = jnp.asarray(rigging_sigma_deg, jnp.float64) * DEG
-    d_a = jnp.asarray(antenna_to_load_a, jnp.float64)
+    return _aircraft_ic(
+        ac,
+        jnp.asarray(rig, jnp.float64),
+        jnp.asarray(rig_sigma, jnp.float64),
+        jnp.asarray(antenna_to_load_a, jnp.float64),
+        jnp.asarray(t, jnp.float64),
+        jnp.asarray(bus_attitude_sigma_deg, jnp.float64) * DEG,
+        jnp.asarray(offset_sigma_m, jnp.float64),
+        jnp.asarray(bus_position_sigma_m, jnp.float64),
+        jnp.asarray(bus_velocity_sigma_m_s, jnp.float64),
+    )
+
+
+@jax.jit
+def _aircraft_ic(ac, rig, rig_sigma, d_a, t, att_sigma, offset_sigma_m, pos_sigma, vel_sigma):
+    # One compiled program (not ~100 eager operations traced and looked up on every run).
     state = load_state(ac, rig, d_a, t)
 
     def rpy_of(ac_rpy, rig_rpy):
         return pj.rpy_from_quat(load_state(ac._replace(rpy=ac_rpy), rig_rpy, d_a).q_nb)
 
     Ja, Jr = jax.jacfwd(rpy_of, argnums=(0, 1))(ac.rpy, rig)
-    cov = Ja @ jnp.diag((jnp.asarray(bus_attitude_sigma_deg) * DEG) ** 2) @ Ja.T
+    cov = Ja @ jnp.diag(att_sigma**2) @ Ja.T
     cov = cov + Jr @ jnp.diag(rig_sigma**2) @ Jr.T
     C_na = pj.dcm_from_rpy(ac.rpy)
     # Position: antenna error plus the offset's, and the heading error swinging the offset.
     lever_n = C_na @ d_a
-    heading_var = (bus_attitude_sigma_deg[2] * DEG) ** 2
+    heading_var = att_sigma[2] ** 2
     pos_var = (
-        jnp.asarray(bus_position_sigma_m, jnp.float64) ** 2
+        pos_sigma**2
         + offset_sigma_m**2
         + heading_var * jnp.array([lever_n[1] ** 2, lever_n[0] ** 2, 0.0])
     )
@@ -308,7 +337,7 @@ def aircraft_initial_state(
         state,
         jnp.sqrt(jnp.diagonal(cov)),
         jnp.sqrt(pos_var),
-        jnp.full(3, bus_velocity_sigma_m_s),
+        jnp.full(3, 1.0) * vel_sigma,
         ac,
         C_na,
         rig,

@@ -39,6 +39,7 @@ channel over ``sqrt(n)`` (white noise; quantisation included), propagated to eve
 its exact Jacobian (``jax.jacfwd``).
 """
 
+from functools import partial
 from typing import NamedTuple
 
 import jax
@@ -95,7 +96,6 @@ def level_angles(f_b: Array) -> Array:
     roll = jnp.arctan2(-f[..., 1], -f[..., 2])
     pitch = jnp.arctan2(f[..., 0], jnp.hypot(f[..., 1], f[..., 2]))
     return jnp.stack([roll, pitch], axis=-1)
-
 
 
 def levelled_rpy(imu: pj.Imu, t0: float, span_s: float = 2.0) -> np.ndarray:
@@ -158,11 +158,54 @@ def stationary_calibration(
     cov_f = np.diag(f_noise**2 / n)
     cov_w = np.diag(w_noise**2 / n)
 
-    lat = jnp.asarray(lat_rad, jnp.float64)
-    g = jnp.linalg.norm(pj.gravity_n(lat, jnp.asarray(h_m, jnp.float64)))
+    if heading_rad is not None:
+        yaw_in = jnp.asarray(heading_rad, jnp.float64)
+        yaw_var = 0.0 if heading_sigma_rad is None else float(heading_sigma_rad) ** 2
+    else:
+        yaw_in, yaw_var = jnp.asarray(0.0), 0.0
+    gyro_prior = np.inf if gyro_bias_sigma is None else float(gyro_bias_sigma)
+    out = _solve_stationary(
+        jnp.asarray(f_mean),
+        jnp.asarray(w_mean),
+        jnp.asarray(cov_f),
+        jnp.asarray(cov_w),
+        jnp.asarray(lat_rad, jnp.float64),
+        jnp.asarray(h_m, jnp.float64),
+        yaw_in,
+        jnp.asarray(yaw_var, jnp.float64),
+        jnp.asarray(gyro_prior, jnp.float64),
+        jnp.asarray(heading_sigma_max_deg * DEG, jnp.float64),
+        heading_given=heading_rad is not None,
+    )
+    return out._replace(
+        f_noise_b=jnp.asarray(f_noise),
+        omega_noise_b=jnp.asarray(w_noise),
+        samples=jnp.asarray(n),
+        duration_s=jnp.asarray(duration),
+    )
+
+
+@partial(jax.jit, static_argnames=("heading_given",))
+def _solve_stationary(
+    f_mean,
+    w_mean,
+    cov_f,
+    cov_w,
+    lat,
+    h_m,
+    yaw_in,
+    yaw_var,
+    gyro_prior,
+    heading_max,
+    *,
+    heading_given,
+) -> StationaryCalibration:
+    # One compiled program for the whole solution (not ~100 eager operations, each traced,
+    # lowered and looked up in the compilation cache on every run).
+
+    g = jnp.linalg.norm(pj.gravity_n(lat, h_m))
     omega = pj.OMEGA_IE
     omega_h = omega * jnp.cos(lat)
-    f_mean, w_mean = jnp.asarray(f_mean), jnp.asarray(w_mean)
 
     # Accelerometer: vertical bias and levelling on the measured specific force.
     def accel(f):
@@ -188,9 +231,8 @@ def stationary_calibration(
     bz_sigma = jnp.sqrt(Jf @ cov_f @ Jf + Jw @ cov_w @ Jw)
 
     cov_rp = cov_a[:2, :2]
-    if heading_rad is not None:
-        yaw = jnp.asarray(heading_rad, jnp.float64)
-        yaw_var = 0.0 if heading_sigma_rad is None else float(heading_sigma_rad) ** 2
+    if heading_given:
+        yaw = yaw_in
 
         def gyro_bias(f, w, yw):
             C_nb = pj.dcm_from_rpy(jnp.concatenate([level_angles(f), yw[None]]))
@@ -205,21 +247,17 @@ def stationary_calibration(
         C_lb = level_dcm(roll_pitch)
         w_L = C_lb @ w_mean
         cov_wL = C_lb @ cov_w @ C_lb.T
-        gyro_prior = np.inf if gyro_bias_sigma is None else float(gyro_bias_sigma)
         noise_h = jnp.sqrt(0.5 * (cov_wL[0, 0] + cov_wL[1, 1]))
         yaw_sigma = jnp.sqrt(gyro_prior**2 + noise_h**2) / omega_h
-        heading_ok = yaw_sigma < heading_sigma_max_deg * DEG
-        if bool(heading_ok):
-            # Gyrocompassing: the horizontal rate is the Earth's, the horizontal bias its prior.
-            yaw = jnp.arctan2(-w_L[1], w_L[0])
-            b_L = jnp.array([0.0, 0.0, 0.0]).at[2].set(w_L[2] + omega * jnp.sin(lat))
-            var_h = gyro_prior**2
-        else:
-            # Heading unknown: the Earth rate's horizontal direction is uniform, its mean zero.
-            yaw = jnp.asarray(jnp.nan)
-            yaw_sigma = jnp.asarray(jnp.inf)
-            b_L = jnp.array([w_L[0], w_L[1], w_L[2] + omega * jnp.sin(lat)])
-            var_h = 0.5 * omega_h**2 + noise_h**2
+        heading_ok = yaw_sigma < heading_max
+        # Gyrocompassing (heading_ok): the horizontal rate is the Earth's, the horizontal bias
+        # its prior. Otherwise the heading is unknown: the Earth rate's horizontal direction
+        # is uniform, its mean zero.
+        yaw = jnp.where(heading_ok, jnp.arctan2(-w_L[1], w_L[0]), jnp.nan)
+        yaw_sigma = jnp.where(heading_ok, yaw_sigma, jnp.inf)
+        w_h = jnp.where(heading_ok, 0.0, w_L[:2])
+        b_L = jnp.concatenate([w_h, (w_L[2] + omega * jnp.sin(lat))[None]])
+        var_h = jnp.where(heading_ok, gyro_prior**2, 0.5 * omega_h**2 + noise_h**2)
         cov_L = jnp.diag(jnp.array([var_h, var_h, cov_wL[2, 2]]))
         b_g = C_lb.T @ b_L
         cov_bg = C_lb.T @ cov_L @ C_lb
@@ -239,10 +277,10 @@ def stationary_calibration(
         up,
         f_mean,
         w_mean,
-        jnp.asarray(f_noise),
-        jnp.asarray(w_noise),
-        jnp.asarray(n),
-        jnp.asarray(duration),
+        jnp.zeros(3),  # f_noise_b, w_noise_b, samples, duration: set by the caller
+        jnp.zeros(3),
+        jnp.asarray(0),
+        jnp.asarray(0.0),
     )
 
 

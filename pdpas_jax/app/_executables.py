@@ -124,18 +124,31 @@ def call(name: str, jitted, *args, **static):
     if path.exists():
         try:
             compiled = _load(path)
+            out = compiled(*args)
             _counts["loaded"] += 1
         except Exception as e:  # truncated, corrupt or foreign entry: compile instead
             _report("executable", f"cannot load {path.name} ({type(e).__name__}); compiling")
             path.unlink(missing_ok=True)
             compiled = None
-    if compiled is None:
+        else:
+            with _lock:
+                _loaded[key] = compiled
+            return out
+    # Compiled afresh, not taken from the persistent compilation cache: an XLA:CPU executable
+    # that was itself loaded from a serialized entry does not serialize completely (loading
+    # it again fails with "Function ... not found"). This costs one full compilation after
+    # an edit of the package, which a new set of entries needs anyway.
+    cache_on = jax.config.jax_enable_compilation_cache
+    try:
+        jax.config.update("jax_enable_compilation_cache", False)
         compiled = jitted.lower(*args, **static).compile()
-        _counts["compiled"] += 1
-        try:
-            _store(path, compiled)
-        except (OSError, ValueError, NotImplementedError, pickle.PicklingError) as e:
-            _report("executable-store", f"cannot store {path.name} ({e}); not saved")
+    finally:
+        jax.config.update("jax_enable_compilation_cache", cache_on)
+    _counts["compiled"] += 1
+    try:
+        _store(path, compiled)
+    except (OSError, ValueError, NotImplementedError, pickle.PicklingError) as e:
+        _report("executable-store", f"cannot store {path.name} ({e}); not saved")
     with _lock:
         _loaded[key] = compiled
     return compiled(*args)
