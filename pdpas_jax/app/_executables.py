@@ -20,6 +20,7 @@ call. An entry that cannot be read, unpickled or loaded is deleted and compiled 
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import pickle
 import threading
@@ -102,6 +103,26 @@ def _store(path: Path, compiled) -> None:
     _atomic_write(path, pickle.dumps((payload, in_tree, out_tree), protocol=5))
 
 
+@contextlib.contextmanager
+def _persistent_cache_bypassed():
+    """Compile without JAX's persistent cache (its private switch; JAX decides once per process
+    whether the cache is used, so the public config flag cannot turn it off for one call)."""
+    try:
+        from jax._src import compilation_cache as cc
+
+        with cc._cache_initialized_mutex:
+            saved = (cc._cache_checked, cc._cache_used)
+            cc._cache_checked, cc._cache_used = True, False
+    except (ImportError, AttributeError):
+        yield
+        return
+    try:
+        yield
+    finally:
+        with cc._cache_initialized_mutex:
+            cc._cache_checked, cc._cache_used = saved
+
+
 def call(name: str, jitted, *args, **static):
     """``jitted(*args, **static)``, from a stored executable when there is one.
 
@@ -124,7 +145,7 @@ def call(name: str, jitted, *args, **static):
     if path.exists():
         try:
             compiled = _load(path)
-            out = compiled(*args)
+            out = jax.block_until_ready(compiled(*args))  # errors surface here, not later
             _counts["loaded"] += 1
         except Exception as e:  # truncated, corrupt or foreign entry: compile instead
             _report("executable", f"cannot load {path.name} ({type(e).__name__}); compiling")
@@ -138,12 +159,8 @@ def call(name: str, jitted, *args, **static):
     # that was itself loaded from a serialized entry does not serialize completely (loading
     # it again fails with "Function ... not found"). This costs one full compilation after
     # an edit of the package, which a new set of entries needs anyway.
-    cache_on = jax.config.jax_enable_compilation_cache
-    try:
-        jax.config.update("jax_enable_compilation_cache", False)
+    with _persistent_cache_bypassed():
         compiled = jitted.lower(*args, **static).compile()
-    finally:
-        jax.config.update("jax_enable_compilation_cache", cache_on)
     _counts["compiled"] += 1
     try:
         _store(path, compiled)

@@ -16,6 +16,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+import jax
 import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
@@ -62,6 +63,9 @@ CAPTIONS: dict[str, str] = {
     "uncertainty": "Errors of one method against the reference (lines) inside its own reported "
     "±2σ band (shaded): an honest uncertainty holds about 95% of the error inside the band.",
 }
+
+
+_geodetic_to_ned = jax.jit(geodetic_to_ned)  # one program, not ~20 eager operations per run
 
 
 def _colour(method: str, i: int) -> str:
@@ -128,7 +132,7 @@ class _Context:
         gps = drop.gps.copy()
         o = drop.settings.origin
         r = np.asarray(
-            geodetic_to_ned(
+            _geodetic_to_ned(
                 np.deg2rad(gps["lat_deg"].to_numpy(dtype=np.float64)),
                 np.deg2rad(gps["lon_deg"].to_numpy(dtype=np.float64)),
                 gps["h_m"].to_numpy(dtype=np.float64),
@@ -498,7 +502,7 @@ def descent_plan_figure(
     if target is not None:
         o = (math.radians(origin[0]), math.radians(origin[1]), origin[2])
         r = np.asarray(
-            geodetic_to_ned(
+            _geodetic_to_ned(
                 math.radians(target.lat_deg), math.radians(target.lon_deg), origin[2], o
             )
         )

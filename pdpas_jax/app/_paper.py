@@ -13,12 +13,13 @@ import calibration as cal
 
 from .._core.earth import geodetic_to_ned, ned_to_geodetic
 from .._core.imu import SensorErrors
-from .._core.mechanize import mechanize
+from .._core.mechanize import _strapdown_jit, auto_block_size, validate_inputs
 from .._core.rotation import dcm_from_rpy, rpy_from_quat
 from .._core.state import Imu
 from .._data.drop import Drop
 from .._data.fixes import fixes_from_drop, origin_of
 from .._estimation.events import Events
+from . import _executables
 from ._initial import InitialConditions
 from ._records import Solution, _state_at, pad_imu, trim
 from ._steps import StepLog
@@ -34,6 +35,29 @@ def _euler_config():
 
 _EULER_CONFIG = None
 
+# The window fit, jitted once; called through the stored executables (_executables), so a warm
+# process neither traces nor lowers it (the first re-fit of a run otherwise costs seconds).
+_solve_euler_jit = jax.jit(cal.solve_euler_ic, static_argnames=("config",))
+
+
+def mechanize(initial, imu, errors):
+    """``pdpas_jax.mechanize`` (validated, parallel, default block) through the stored
+    executables: the same compiled program, without tracing it in a warm process."""
+    validate_inputs(initial, imu)
+    block_size = auto_block_size(float(np.median(np.diff(np.asarray(imu.t)))))
+    initial = initial._replace(t=jnp.asarray(imu.t[0], jnp.float64))
+    return _executables.call(
+        "strapdown",
+        _strapdown_jit,
+        initial,
+        imu,
+        errors,
+        backward=False,
+        method="parallel",
+        block_size=block_size,
+        iterations=3,
+    )
+
 
 def run_paper(
     drop: Drop, imu: Imu, ic: InitialConditions, errors: SensorErrors, events: Events, log: StepLog
@@ -47,6 +71,9 @@ def run_paper(
     if _EULER_CONFIG is None:
         _EULER_CONFIG = _euler_config()
     lever = np.asarray(drop.settings.gps_lever_arm_m, np.float64)
+    # Host copies: the windows and pieces below are sliced and joined in NumPy (each slice of
+    # a device array would be one more small XLA program to trace, lower and load per run).
+    imu = jax.tree.map(np.asarray, imu)
     padded, n = pad_imu(imu)
     traj = trim(
         log.run("paper: forward INS from aircraft IC", mechanize, ic.state, padded, errors), n
@@ -65,7 +92,7 @@ def run_paper(
     origin = origin_of(drop)
     t0 = time.perf_counter()
     state = _state_at(traj, k_a)
-    pieces = [jax.tree.map(lambda x: x[:k_a], traj)]
+    pieces = [jax.tree.map(lambda x: x[:k_a], traj)]  # trim gives host arrays
     for k in starts:
         window = jax.tree.map(lambda x, k=k: x[k : k + width + 1], imu)
         tw = np.asarray(window.t)
@@ -78,7 +105,7 @@ def run_paper(
             C_nb = np.asarray(dcm_from_rpy(rpy_from_quat(state.q_nb)))
             lat, lon, h = ned_to_geodetic(jnp.asarray(r_fix - C_nb @ lever), origin)
             guess = state._replace(lat_rad=lat, lon_rad=lon, h_m=h)
-            fit = cal.fit_euler_ic(
+            problem = cal.euler_problem(
                 guess,
                 window,
                 fixes,
@@ -86,8 +113,9 @@ def run_paper(
                 lever_arm_b=lever,
                 prior_sigma_rpy_deg=(5.0, 5.0, 10.0),
                 prior_sigma_v_m_s=(5.0, 5.0, 5.0),
-                config=_EULER_CONFIG,
             )
+            # cal.fit_euler_ic's validated problem and compiled solve, as one stored program
+            fit = _executables.call("euler_ic", _solve_euler_jit, problem, config=_EULER_CONFIG)
             state = fit.initial
             fits.append(
                 {
@@ -99,12 +127,13 @@ def run_paper(
                 }
             )
         run = mechanize(state, window, errors)
+        run = jax.tree.map(np.asarray, run)
         pieces.append(jax.tree.map(lambda x: x[:-1], run))
         state = _state_at(run, -1)
     k_end = k_a + len(starts) * width
     tail, n_tail = pad_imu(jax.tree.map(lambda x: x[k_end:], imu))
     pieces.append(trim(mechanize(state, tail, errors), n_tail))
-    traj = jax.tree.map(lambda *xs: jnp.concatenate(xs), *pieces)
+    traj = jax.tree.map(lambda *xs: np.concatenate(xs), *pieces)
     log.steps.append(
         {
             "step": f"paper: {len(fits)} Euler-IC re-fits every {EULER_WINDOW_S:g} s",

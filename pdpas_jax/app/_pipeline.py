@@ -63,12 +63,19 @@ from ._sensor_model import noise_spec
 from ._steps import StepLog
 
 
+@jax.jit
+def _frame_geometry(lat, lon, h, q_nb, origin):
+    # one compiled program per record length, not ~30 eager operations in every process
+    return geodetic_to_ned(lat, lon, h, origin), rpy_from_quat(q_nb)
+
+
 def trajectory_frame(sol: Solution, drop: Drop) -> pd.DataFrame:
     """The contract's ``trajectory.csv`` columns (times on the drop's clock)."""
     nav = sol.nav
     lat, lon, h = (np.asarray(x) for x in (nav.lat_rad, nav.lon_rad, nav.h_m))
-    r_t = np.asarray(geodetic_to_ned(lat, lon, h, origin_of(drop)))
-    rpy = np.rad2deg(np.asarray(rpy_from_quat(nav.q_nb)))
+    origin = tuple(np.float64(x) for x in origin_of(drop))
+    r_t, rpy = _frame_geometry(lat, lon, h, np.asarray(nav.q_nb), origin)
+    r_t, rpy = np.asarray(r_t), np.rad2deg(np.asarray(rpy))
     q = np.asarray(nav.q_nb)
     v = np.asarray(nav.v_n)
     df = pd.DataFrame(

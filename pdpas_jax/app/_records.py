@@ -64,15 +64,23 @@ def pad_imu(imu: Imu, multiple: int = SHAPE_BUCKET, length: int | None = None) -
     pad = (-n) % multiple if length is None else length - n
     if pad == 0:
         return imu, n
+    # In NumPy, then one transfer per field: jnp.concatenate on device arrays would compile
+    # (or load) a small program per record length in every process.
     t = np.asarray(imu.t)
     dt = float(np.median(np.diff(t)))
     t_pad = t[-1] + dt * np.arange(1, pad + 1)
-    rep = lambda x: jnp.concatenate([x, jnp.broadcast_to(x[-1], (pad, *x.shape[1:]))])
-    return Imu(jnp.concatenate([imu.t, jnp.asarray(t_pad)]), rep(imu.dtheta_b), rep(imu.dv_b)), n
+
+    def rep(x):
+        x = np.asarray(x)
+        return jnp.asarray(np.concatenate([x, np.broadcast_to(x[-1], (pad, *x.shape[1:]))]))
+
+    return Imu(jnp.asarray(np.concatenate([t, t_pad])), rep(imu.dtheta_b), rep(imu.dv_b)), n
 
 
 def trim(tree, n: int):
-    return jax.tree.map(lambda x: x[:n], tree)
+    """The first ``n`` samples of every leaf, as host (NumPy) arrays: slicing device arrays
+    eagerly would compile a small program per shape in every process."""
+    return jax.tree.map(lambda x: np.asarray(x)[:n], tree)
 
 
 def _state_at(traj: NavState, k: int) -> NavState:
