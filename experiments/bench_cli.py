@@ -93,6 +93,17 @@ def run_cli(args: list[str], cache: Path | None, stats_file: Path) -> dict:
     }
 
 
+def steps_cpu(out: Path) -> list[dict]:
+    """The steps with their CPU seconds from the run's summary.json (process and demo)."""
+    for path in (out / "summary.json", *sorted(out.glob("*/summary.json"))):
+        if path.exists():
+            try:
+                return json.loads(path.read_text()).get("steps", [])
+            except ValueError:
+                return []
+    return []
+
+
 def simulate(work: Path, name: str, scenario: str, seed: int, cache: Path) -> Path:
     out = work / name
     if not (out / "drop.toml").exists():
@@ -112,6 +123,7 @@ def bench(name: str, args: list[str], work: Path, warm: int) -> dict:
         shutil.rmtree(out, ignore_errors=True)
         r = run_cli([*args, "--out", str(out)], cache, work / f"stats-{name}.json")
         r["cache"] = "empty" if i == 0 else "warm"
+        r["steps_cpu"] = steps_cpu(out)
         runs.append(r)
         c = r["compile"]
         print(
@@ -121,8 +133,11 @@ def bench(name: str, args: list[str], work: Path, warm: int) -> dict:
             f"{c.get('compile_s', 0):5.1f} s",
             flush=True,
         )
+        cpu = {s["step"]: s.get("cpu_seconds") for s in r["steps_cpu"]}
         for s in r["steps"]:
-            print(f"    {s['step']:<50s} {s['seconds']:7.2f} s")
+            c = cpu.get(s["step"])
+            c = f"  cpu {c:6.2f} s" if c is not None else ""
+            print(f"    {s['step']:<50s} {s['seconds']:7.2f} s{c}")
     warm_runs = runs[1:]
     med = lambda key: statistics.median(r[key] for r in warm_runs) if warm_runs else None  # noqa: E731
     return {

@@ -235,6 +235,18 @@ class _Progress:
     def __call__(self, k: int = 1) -> None:
         self._bar(k)
 
+    def ticks(self) -> Callable[[int], None] | None:
+        """What the compiled batch calls per drop: the bar when it is shown, else None, so
+        that the program has no host callback (JAX's persistent cache skips programs with
+        one: a campaign that shows no bar, e.g. with stderr not a terminal, loads its batch
+        program from the cache). :meth:`advance` then moves the bar after the batch."""
+        return self if self._bar.visible else None
+
+    def advance(self, k: int) -> None:
+        """After a batch of ``k`` drops, when the program did not tick (see :meth:`ticks`)."""
+        if not self._bar.visible:
+            self._bar(k)
+
     @property
     def n(self) -> int:
         return self._bar.n
@@ -324,7 +336,10 @@ def process_campaign(
     bar = _Progress(len(prepared), "drops filtered and smoothed", tick_out)
     for names_b in batches:
         inputs = [prepared[n][2] for n in names_b]
-        smooth, updates, info = run_batch(inputs, lanes=lanes, devices=devices, done=bar)
+        smooth, updates, info = run_batch(
+            inputs, lanes=lanes, devices=devices, done=bar.ticks()
+        )
+        bar.advance(len(names_b))
         info_rows.append(info)
         for k, n in enumerate(names_b):
             outputs[n] = _drop_outputs(smooth, updates, k, prepared[n][2], False)
@@ -340,8 +355,9 @@ def process_campaign(
             names_b = retry[i : i + batch_size]
             inputs = [prepared[n][2] for n in names_b]
             smooth, updates, info = run_batch(
-                inputs, gate=False, lanes=lanes, devices=devices, done=bar
+                inputs, gate=False, lanes=lanes, devices=devices, done=bar.ticks()
             )
+            bar.advance(len(names_b))
             info_rows.append(info)
             for k, n in enumerate(names_b):
                 outputs[n] = _drop_outputs(smooth, updates, k, prepared[n][2], True)

@@ -28,6 +28,7 @@ class Progress:
     def __init__(self, total: int, what: str, enabled: bool | None = None):
         self.total, self.what, self.n = int(total), what, 0
         show = sys.stderr.isatty() if enabled is None else bool(enabled)
+        self.visible = show
         self._lock = threading.Lock()  # device callbacks may arrive from XLA's threads
         self._bar = tqdm(
             total=self.total,

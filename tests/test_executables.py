@@ -1,0 +1,83 @@
+"""Stored executables (pdpas_jax.app._executables): a second process runs the program without
+tracing it, with the same result; a corrupt entry is reported once, deleted and recompiled."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+
+# A scan (the kind of program whose tracing costs a warm process seconds) through call().
+SCRIPT = """
+import json, sys
+import jax
+jax.config.update("jax_enable_x64", True)
+import jax.numpy as jnp
+from pdpas_jax.app import enable_compilation_cache
+from pdpas_jax.app._cache import cache_statistics
+from pdpas_jax.app import _executables
+
+enable_compilation_cache(sys.argv[1])
+
+def walk(x0, steps, *, scale):
+    def body(x, s):
+        x = jnp.sin(x) * scale + s
+        return x, x
+    return jax.lax.scan(body, x0, steps)
+
+walk_jit = jax.jit(walk, static_argnames=("scale",))
+steps = jnp.linspace(0.0, 1.0, 257)
+last, xs = _executables.call("walk", walk_jit, jnp.float64(0.3), steps, scale=0.5)
+again = _executables.call("walk", walk_jit, jnp.float64(0.3), steps, scale=0.5)
+traces = cache_statistics().per_trace.get("walk", [0])[0]
+plain = walk_jit(jnp.float64(0.3), steps, scale=0.5)
+print(json.dumps({
+    "last": float(last), "sum": float(xs.sum()), "again": float(again[0]),
+    "plain_equal": bool((plain[1] == xs).all()),
+    "walk_traces": traces,
+    "counts": _executables.executable_counts(),
+}))
+"""
+
+
+def run(root: Path) -> tuple[dict, str]:
+    env = {k: v for k, v in os.environ.items() if k != "PDPAS_CACHE_DIR"}
+    env["PYTHONPATH"] = str(REPO)
+    p = subprocess.run(
+        [sys.executable, "-c", SCRIPT, str(root)],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
+    )
+    assert p.returncode == 0, p.stderr
+    return json.loads(p.stdout.strip().splitlines()[-1]), p.stderr
+
+
+def test_second_process_loads_without_tracing_and_corruption_recompiles(tmp_path):
+    root = tmp_path / "cache"
+    first, err = run(root)
+    assert "CacheWarning" not in err
+    assert first["counts"] == {"loaded": 0, "compiled": 1, "memory": 1}
+    assert first["plain_equal"] and first["again"] == first["last"]
+    entries = sorted(root.glob("*/executables/walk-*-exe"))
+    assert len(entries) == 1
+
+    second, err = run(root)
+    assert "CacheWarning" not in err
+    assert second["counts"] == {"loaded": 1, "compiled": 0, "memory": 1}
+    assert first["walk_traces"] == 1
+    assert second["walk_traces"] == 0  # the stored program runs without being traced
+    assert second["last"] == first["last"] and second["sum"] == first["sum"]
+    assert second["plain_equal"]
+
+    entries[0].write_bytes(entries[0].read_bytes()[:100])  # truncated
+    third, err = run(root)
+    assert err.count("CacheWarning") == 1 and "cannot load" in err
+    assert third["counts"] == {"loaded": 0, "compiled": 1, "memory": 1}
+    assert third["last"] == first["last"] and third["sum"] == first["sum"]
+
+    fourth, err = run(root)  # repaired
+    assert "CacheWarning" not in err and fourth["counts"]["loaded"] == 1
