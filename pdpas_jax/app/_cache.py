@@ -4,7 +4,8 @@ A fresh ``pdpas`` process otherwise spends nearly all of its time compiling the 
 again. JAX's own persistent cache stores every compiled executable on disk under a key of the
 program, its shapes, the devices and the JAX/jaxlib versions, so a second run on data of a seen
 shape loads them instead (it still traces and lowers the Python functions: that part is not
-cached). See https://docs.jax.dev/en/latest/persistent_compilation_cache.html.
+cached; :mod:`._executables` stores the biggest programs whole, so that they are not traced
+either). See https://docs.jax.dev/en/latest/persistent_compilation_cache.html.
 
 Where: ``$PDPAS_CACHE_DIR`` if set (``off``, ``0``, ``none`` or ``false`` disable the cache),
 else ``$XDG_CACHE_HOME/pdpas-jax``, else ``~/.cache/pdpas-jax``; inside it one folder per

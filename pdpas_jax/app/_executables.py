@@ -6,10 +6,10 @@ traces the Python function to a jaxpr and lowers it to MLIR before it can look t
 and for the filter and smoother's nested scans that costs seconds on every run. Here the whole
 compiled executable (``jax.experimental.serialize_executable``) is stored under a key computed
 without tracing: the program's name, its static arguments, the tree structure, shapes and
-dtypes of its arguments, the JAX/jaxlib versions, the device, and a hash of the package's
-source (any edit to ``pdpas_jax`` or ``calibration`` starts a new set of entries). The stored
-executable is the one a plain call would have compiled from the same lowering, so results are
-identical.
+dtypes of its arguments, the JAX/jaxlib versions, the device, ``XLA_FLAGS``, and a hash of
+the package's source (any edit to ``pdpas_jax`` or ``calibration`` starts a new set of
+entries; old ones are not pruned). The stored executable is the one a plain call would have
+compiled from the same lowering, so results are identical.
 
 The entries live in ``executables/`` of the compilation cache's folder, are written
 atomically, and are used only while the compilation cache is enabled (the ``pdpas`` command);
@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import os
 import pickle
 import threading
 from pathlib import Path
@@ -78,6 +79,7 @@ def program_key(name: str, args: tuple, static: dict) -> str:
         jax.devices()[0].platform,
         str(jax.devices()[0].device_kind),
         str(len(jax.devices())),
+        os.environ.get("XLA_FLAGS", ""),
         source_hash(),
     ]
     return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:40]
