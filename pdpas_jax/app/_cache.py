@@ -4,7 +4,8 @@ A fresh ``pdpas`` process otherwise spends nearly all of its time compiling the 
 again. JAX's own persistent cache stores every compiled executable on disk under a key of the
 program, its shapes, the devices and the JAX/jaxlib versions, so a second run on data of a seen
 shape loads them instead (it still traces and lowers the Python functions: that part is not
-cached). See https://docs.jax.dev/en/latest/persistent_compilation_cache.html.
+cached; :mod:`._executables` stores the biggest programs whole, so that they are not traced
+either). See https://docs.jax.dev/en/latest/persistent_compilation_cache.html.
 
 Where: ``$PDPAS_CACHE_DIR`` if set (``off``, ``0``, ``none`` or ``false`` disable the cache),
 else ``$XDG_CACHE_HOME/pdpas-jax``, else ``~/.cache/pdpas-jax``; inside it one folder per
@@ -302,8 +303,12 @@ def _listen() -> None:
 
 
 def _dump_statistics(path: Path) -> None:
+    from ._executables import executable_counts
+
     try:
-        path.write_text(json.dumps(asdict(cache_statistics()), indent=1))
+        stats = asdict(cache_statistics())
+        stats["executables"] = executable_counts()  # whole programs loaded without tracing
+        path.write_text(json.dumps(stats, indent=1))
     except OSError:
         pass
 
@@ -330,6 +335,11 @@ def cache_statistics() -> CacheStatistics:
 def track_compilations() -> None:
     """Start counting compilations (:func:`cache_statistics`) without enabling the cache."""
     _listen()
+
+
+def cache_folder() -> Path | None:
+    """The folder :func:`enable_compilation_cache` put the cache in (``None``: not enabled)."""
+    return _enabled_dir
 
 
 def enable_compilation_cache(path: str | os.PathLike | None = None) -> Path | None:
@@ -365,6 +375,7 @@ def enable_compilation_cache(path: str | os.PathLike | None = None) -> Path | No
 __all__ = [
     "CacheStatistics",
     "CacheWarning",
+    "cache_folder",
     "cache_root",
     "cache_statistics",
     "enable_compilation_cache",
