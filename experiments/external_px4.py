@@ -153,15 +153,29 @@ def rms(x) -> float:
     return float(np.sqrt(np.mean(np.asarray(x) ** 2)))
 
 
-def withheld_stats(res: dict) -> dict:
+def withheld_stats(res: dict, spans=(), t0: float = 0.0) -> dict:
+    """Errors against the withheld fixes, pooled and per window (``spans``: the windows,
+    ``t0``: the record's start, for the windows' times in the output)."""
     w = res["withheld"]
-    return {
-        "n_withheld_fixes": int(len(w["t"])),
-        "max_horiz_m": float(w["horiz"].max()),
-        "max_vert_m": float(w["vert"].max()),
-        "rms_horiz_m": rms(w["horiz"]),
-        "coverage_2sigma_pct": float(100.0 * w["within_2sigma"].mean()),
-    }
+
+    def stats(m):
+        return {
+            "n_withheld_fixes": int(m.sum()),
+            "max_horiz_m": float(w["horiz"][m].max()),
+            "max_vert_m": float(w["vert"][m].max()),
+            "rms_horiz_m": rms(w["horiz"][m]),
+            "coverage_2sigma_pct": float(100.0 * w["within_2sigma"][m].mean()),
+        }
+
+    out = stats(np.ones(len(w["t"]), bool))
+    per = []
+    for a, b in spans:
+        m = (w["t"] >= a) & (w["t"] < b)
+        if m.any():
+            per.append(dict(stats(m), span_s=[a - t0, b - t0]))
+    if per:
+        out["per_window"] = per
+    return out
 
 
 def yaw_spread_deg(yaws_deg) -> float:
@@ -229,9 +243,12 @@ def main(argv=None) -> int:
     print("all GPS:", {k: v for k, v in all_gps.items() if not isinstance(v, (dict, list))})
     w10 = windows(t0, t1, 10.0, 30.0)
     w20 = windows(t0, t1, 20.0, 60.0)
-    r10 = withheld_stats(run(drop, w10))
-    r20 = withheld_stats(run(drop, w20))
-    print("10 s windows:", r10, "\n20 s windows:", r20)
+    r10 = withheld_stats(run(drop, w10), w10, t0)
+    r20 = withheld_stats(run(drop, w20), w20, t0)
+    for name, r in (("10 s windows", r10), ("20 s windows", r20)):
+        print(f"{name}:", {k: v for k, v in r.items() if k != "per_window"})
+        for p in r.get("per_window", []):
+            print("   ", p)
     yaws = [base["yaw_end_deg"]]
     for y in YAWS_DEG[1:] if not quick else YAWS_DEG[4:5]:
         yaws.append(run(drop, yaw0_deg=float(y))["yaw_end_deg"])
@@ -240,7 +257,6 @@ def main(argv=None) -> int:
     nav = navego_without_alignment(seconds=150.0 if quick else 300.0)
     print("NaveGo without ini_align:", nav)
     w = w10 + w20
-    cov_pooled = np.mean([r10["coverage_2sigma_pct"], r20["coverage_2sigma_pct"]])
     targets = [
         target("all GPS: horizontal residual RMS", all_gps["rms_horiz_m"], 0.8, "m", True),
         target("all GPS: velocity residual RMS", all_gps["rms_vel_m_s"], 0.2, "m/s", True),
@@ -254,7 +270,22 @@ def main(argv=None) -> int:
             "m",
             True,
         ),
-        target_range("2-sigma coverage of the withheld fixes", float(cov_pooled), 80, 99.5, "%"),
+        # Two targets, not their mean: a coverage far too low in one set of windows is not
+        # made honest by one too high in the other.
+        target_range(
+            "10 s windows: 2-sigma coverage of the withheld fixes",
+            r10["coverage_2sigma_pct"],
+            80,
+            99.5,
+            "%",
+        ),
+        target_range(
+            "20 s windows: 2-sigma coverage of the withheld fixes",
+            r20["coverage_2sigma_pct"],
+            80,
+            99.5,
+            "%",
+        ),
         target(
             "NaveGo imu1 without ini_align: yaw error at the end",
             nav["yaw_err_end_deg"],

@@ -18,13 +18,18 @@ such a record into one the estimator can run on:
 
 How the increments across a gap are made (the contract: row ``k`` covers ``(t[k-1], t[k]]``):
 
-* ``rates`` records: inserted rows carry the rates interpolated linearly between the rows
-  either side (the trapezoidal conversion to increments then bridges the gap).
+* ``rates`` records: inserted rows carry the rates interpolated linearly between the mean
+  rate before the gap and that after it.
 * ``increments`` records that state each row's own integration interval (PX4's
   ``gyro_integral_dt``, imported as ``gyro_integral_dt_s`` / ``accel_integral_dt_s``): the first
   row after the gap covers only its own interval, the rest of the gap is lost. The inserted rows
   cover ``(t[a], t[b] - integral_dt[b]]`` with the rate interpolated linearly between the mean
-  rate of the last :data:`RATE_SAMPLES` rows before the gap and that of the first rows after.
+  rate before the gap and that after it.
+* The span those means average over is chosen per gap and axis among :data:`AVERAGE_S` (20 ms
+  to 4 s), as the one whose bridge has the smallest error measured on the record around the
+  gap (:func:`_choose_average`); that error is the gap's ``sigma_angle_rad`` /
+  ``sigma_dv_m_s``. A vibrating vehicle's rate over a few samples is mostly vibration, which a
+  bridge would multiply by the gap's length; the record shows how far to average.
 * other ``increments`` records: the closing increment covers the whole gap by the contract; it
   is divided evenly over the inserted rows (constant rate, integral preserved).
 
@@ -53,8 +58,10 @@ MAX_BRIDGE_GAP_S = 10.0  # s: longest IMU gap bridged
 MERGE_S = 0.25  # s: gaps closer than this are one bridged span (a burst of dropouts)
 SMALL_GAP_SAMPLES = 10  # at most this many missing samples in all: a small gap (not marked)
 GAP_FACTOR = 2.0  # an interval longer than GAP_FACTOR nominal intervals is a gap
-RATE_SAMPLES = 5  # rows either side whose mean rate the bridge interpolates
-SMOOTH_S = 0.1  # s: the motion statistics use rates averaged over this (vibration removed)
+# s: candidate spans over which the bridge averages the rate either side of a gap (the one
+# with the smallest error measured around the gap is used, per axis: _choose_average)
+AVERAGE_S = (0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 4.0)
+STEP_S = 0.1  # s: step between the spans on which a bridge's error is measured
 LOCAL_S = 3.0  # gap lengths either side of a gap over which its bridge error is measured
 INTEGRAL_DT = ("gyro_integral_dt_s", "accel_integral_dt_s")
 
@@ -105,38 +112,70 @@ def _smoothed(x: np.ndarray, n: int) -> np.ndarray:
     return np.column_stack([np.convolve(x[:, i], kernel, mode="valid") for i in range(x.shape[1])])
 
 
-def _bridge_error(incr: np.ndarray, own: np.ndarray, t: np.ndarray, a: int, b: int, rate_hz):
-    """RMS error of the bridge itself, measured on the record around the gap: the same bridge
-    (the mean of the smoothed rates at both ends times the length) over every span of the
-    gap's length, stepped by :data:`SMOOTH_S`, within :data:`LOCAL_S` gap lengths (at least
-    5 s) either side, against the increments the record actually has there. Returns (3,),
-    the unit of ``incr`` (rad for the gyro, m/s for the accelerometer)."""
+def _window_means(
+    cum: np.ndarray, cum_own: np.ndarray, t: np.ndarray, i: np.ndarray, avg_s: float, before: bool
+) -> np.ndarray:
+    """Mean rate over the rows in ``(t[i] - avg_s, t[i]]`` (``before``) or
+    ``(t[i], t[i] + avg_s]``, from the cumulative increments ``cum`` and own intervals
+    ``cum_own`` (row 0 of both zero); at least one row."""
+    if before:
+        lo = np.minimum(np.searchsorted(t, t[i] - avg_s, side="right"), i - 1)
+        lo, hi = np.maximum(lo, 0), i
+    else:
+        hi = np.maximum(np.searchsorted(t, t[i] + avg_s, side="right") - 1, i + 1)
+        lo, hi = i, np.minimum(hi, t.size - 1)
+    span = cum_own[hi] - cum_own[lo]
+    return (cum[hi] - cum[lo]) / np.where(span > 0, span, 1.0)[:, None]
+
+
+def _bridge_errors(incr: np.ndarray, own: np.ndarray, t: np.ndarray, a: int, b: int, rate_hz):
+    """RMS error of the bridge, measured on the record around the gap, for every candidate
+    averaging span of :data:`AVERAGE_S`: the bridge (the mean rate over ``avg`` before the
+    span and over ``avg`` after it, their mean times the length) over every span of the gap's
+    length, stepped by :data:`STEP_S`, within :data:`LOCAL_S` gap lengths (at least 5 s)
+    either side, against the increments the record actually has there. Returns
+    ``(len(AVERAGE_S), 3)`` in the unit of ``incr`` (rad for the gyro, m/s for the
+    accelerometer), ``inf`` where a candidate could not be measured."""
     length = t[b] - t[a]
     reach = max(LOCAL_S * length, 5.0) + length
-    n_smooth = max(int(round(SMOOTH_S * rate_hz)), 1)
-    errs, m = [], int(reach * rate_hz)
-    for lo, hi in ((max(a - m, 1), a + 1), (b + 1, b + 1 + m)):
-        seg_t = t[lo:hi]
-        if seg_t.size < 2 * n_smooth + 2 or seg_t[-1] - seg_t[0] < length:
-            continue
-        seg = incr[lo:hi]
-        cum = np.vstack([np.zeros(3), np.cumsum(seg[1:], axis=0)])  # angle/velocity since seg_t[0]
-        rate = _smoothed(seg / own[lo:hi, None], n_smooth)
-        t_rate = seg_t[n_smooth - 1 :]  # the smoothed rate's (trailing-window) times
-        starts = np.arange(seg_t[0] + SMOOTH_S, seg_t[-1] - length, SMOOTH_S)
-        if starts.size == 0:
-            continue
-        i0 = np.searchsorted(seg_t, starts)
-        i1 = np.minimum(np.searchsorted(seg_t, starts + length), seg_t.size - 1)
-        true = cum[i1] - cum[i0]
-        r0 = rate[np.clip(np.searchsorted(t_rate, seg_t[i0]), 0, len(rate) - 1)]
-        r1 = rate[np.clip(np.searchsorted(t_rate, seg_t[i1] + SMOOTH_S), 0, len(rate) - 1)]
-        guess = 0.5 * (r0 + r1) * (seg_t[i1] - seg_t[i0])[:, None]
-        errs.append(true - guess)
-    if not errs:
-        return np.zeros(3)
-    e = np.vstack(errs)
-    return np.sqrt(np.mean(e**2, axis=0))
+    m = int(reach * rate_hz)
+    out = np.full((len(AVERAGE_S), 3), np.inf)
+    for j, avg in enumerate(AVERAGE_S):
+        errs = []
+        for lo, hi in ((max(a - m, 1), a + 1), (b + 1, b + 1 + m)):
+            seg_t = t[lo:hi]
+            if seg_t.size < 4 or seg_t[-1] - seg_t[0] < length + 2.0 * avg:
+                continue
+            cum = np.vstack([np.zeros(3), np.cumsum(incr[lo + 1 : hi], axis=0)])
+            cum_own = np.concatenate([[0.0], np.cumsum(own[lo + 1 : hi])])
+            starts = np.arange(seg_t[0] + avg, seg_t[-1] - length - avg, STEP_S)
+            if starts.size == 0:
+                continue
+            i0 = np.searchsorted(seg_t, starts)
+            i1 = np.minimum(np.searchsorted(seg_t, starts + length), seg_t.size - 1)
+            true = cum[i1] - cum[i0]
+            r0 = _window_means(cum, cum_own, seg_t, i0, avg, before=True)
+            r1 = _window_means(cum, cum_own, seg_t, i1, avg, before=False)
+            errs.append(true - 0.5 * (r0 + r1) * (seg_t[i1] - seg_t[i0])[:, None])
+        if errs:
+            out[j] = np.sqrt(np.mean(np.vstack(errs) ** 2, axis=0))
+    return out
+
+
+def _choose_average(incr: np.ndarray, own: np.ndarray, t: np.ndarray, a: int, b: int, rate_hz):
+    """Per axis, the averaging span of :data:`AVERAGE_S` whose bridge has the smallest error
+    measured around the gap (:func:`_bridge_errors`), and that error: ``(avg_s (3,),
+    sigma (3,))``. Why choose: a vibrating vehicle's rate over a few samples is mostly
+    vibration, which a bridge multiplies by the gap's length (a multicopter: tens of degrees
+    over 3 s), while a long average misses a steady turn; the record around the gap says
+    which holds, and the error reported is that of the bridge actually used. Without a
+    measurable candidate: the shortest span and zero error (as before)."""
+    errs = _bridge_errors(incr, own, t, a, b, rate_hz)
+    best = np.argmin(errs, axis=0)
+    sigma = errs[best, np.arange(3)]
+    if not np.all(np.isfinite(sigma)):
+        return np.full(3, AVERAGE_S[0]), np.zeros(3)
+    return np.asarray(AVERAGE_S)[best], sigma
 
 
 def bridge_gaps(drop: Drop, max_gap_s: float = MAX_BRIDGE_GAP_S) -> tuple[Drop, list[ImuGap]]:
@@ -194,10 +233,17 @@ def bridge_gaps(drop: Drop, max_gap_s: float = MAX_BRIDGE_GAP_S) -> tuple[Drop, 
         chunk = []
         # every sub-gap of the span (interval > GAP_FACTOR nominal) gets its own rows
         sub = [k for k in range(a, b) if t[k + 1] - t[k] > GAP_FACTOR * dt_nom]
+        choice = {
+            g: _choose_average(_incr(vals[g], own[g], kind), own[g], t, a, b, rate_hz)
+            for g in ("ang", "spf")
+        }
+        avg = {g: c[0] for g, c in choice.items()}
         prev = a
         for k in sub:
             chunk.append(df.iloc[prev + 1 : k + 1])
-            new, replaced = _bridge_rows(df, t, k, kind, has_idt, cols, vals, rates, own, dt_nom)
+            new, replaced = _bridge_rows(
+                df, t, k, kind, has_idt, cols, vals, rates, own, dt_nom, avg
+            )
             chunk.append(new)
             inserted_here += len(new)
             if replaced is not None:  # the closing row's increment divided evenly
@@ -215,8 +261,8 @@ def bridge_gaps(drop: Drop, max_gap_s: float = MAX_BRIDGE_GAP_S) -> tuple[Drop, 
             b + 1,
             inserted_here,
             is_small,
-            _bridge_error(_incr(vals["ang"], own["ang"], kind), own["ang"], t, a, b, rate_hz),
-            _bridge_error(_incr(vals["spf"], own["spf"], kind), own["spf"], t, a, b, rate_hz),
+            choice["ang"][1],
+            choice["spf"][1],
         )
         gaps.append(gap)
         if is_small:
@@ -250,9 +296,24 @@ def _incr(v: np.ndarray, own: np.ndarray, kind: str) -> np.ndarray:
     return v if kind == "increments" else v * own[:, None]
 
 
-def _bridge_rows(df, t, k, kind, has_idt, cols, vals, rates, own, dt_nom):
+def _mean_rate(rates: np.ndarray, own: np.ndarray, t: np.ndarray, k: int, avg_s, before: bool):
+    """Per axis, the mean rate over the rows in ``(t[k] - avg, t[k]]`` (``before``) or
+    ``[t[k], t[k] + avg)``, weighted by each row's own interval (at least one row)."""
+    out = np.empty(3)
+    for i, avg in enumerate(np.broadcast_to(avg_s, (3,))):
+        if before:
+            sel = slice(min(int(np.searchsorted(t, t[k] - avg, side="right")), k), k + 1)
+        else:
+            sel = slice(k, max(int(np.searchsorted(t, t[k] + avg, side="left")), k + 1))
+        w = own[sel]
+        out[i] = np.sum(rates[sel, i] * w) / np.sum(w)
+    return out
+
+
+def _bridge_rows(df, t, k, kind, has_idt, cols, vals, rates, own, dt_nom, avg):
     """Rows bridging the interval ``(t[k], t[k+1])``; with plain increments also the closing
-    row ``k + 1`` with its share of its increment (else None)."""
+    row ``k + 1`` with its share of its increment (else None). ``avg``: per sensor group, the
+    (3,) spans over which the rate either side is averaged (:func:`_choose_average`)."""
     b = k + 1
     if has_idt:
         covered_to = t[b] - max(own["ang"][b], 0.0)
@@ -271,11 +332,12 @@ def _bridge_rows(df, t, k, kind, has_idt, cols, vals, rates, own, dt_nom):
     for g in ("ang", "spf"):
         c = cols[g]
         if kind == "rates":
-            w = vals[g][k] + (vals[g][b] - vals[g][k]) * frac[:m, None]
-            new[c] = w
+            r0 = _mean_rate(rates[g], own[g], t, k, avg[g], before=True)
+            r1 = _mean_rate(rates[g], own[g], t, b, avg[g], before=False)
+            new[c] = r0 + (r1 - r0) * frac[:m, None]
         elif has_idt:
-            r0 = rates[g][max(k - RATE_SAMPLES + 1, 0) : k + 1].mean(axis=0)
-            r1 = rates[g][b : b + RATE_SAMPLES].mean(axis=0)
+            r0 = _mean_rate(rates[g], own[g], t, k, avg[g], before=True)
+            r1 = _mean_rate(rates[g], own[g], t, b, avg[g], before=False)
             mid = (np.arange(n) + 0.5) / n
             new[c] = (r0 + (r1 - r0) * mid[:, None]) * (span / n)
             new[INTEGRAL_DT[0 if g == "ang" else 1]] = span / n

@@ -172,7 +172,7 @@ def best_solution(inp: BestInputs, smooth, fix_updates, gate_lifted: bool) -> So
     """The best method's :class:`Solution` from a smoother run on :func:`best_inputs`
     (``smooth``: a SmoothResult, ``fix_updates``: the filter's per-fix UpdateInfo)."""
     smooth = trim(smooth, inp.n)
-    fixes, errors = inp.fixes, inp.errors
+    fixes = inp.fixes
     sig = np.array(smooth.sigma)
     sig_rpy = np.asarray(smooth.sigma_rpy)
     # A receiver's position error is correlated over minutes, which the filter's white-noise
@@ -198,14 +198,13 @@ def best_solution(inp: BestInputs, smooth, fix_updates, gate_lifted: bool) -> So
     rpy0 = np.rad2deg(np.asarray(rpy_from_quat(smooth.nav.q_nb[k0])))
     fitted = {
         "initial_attitude_deg": {"value": rpy0.tolist(), "sigma": sigma_rpy_at(sigma, k0)},
+        # The smoothed biases are absolute: the filter starts them at ``errors``' biases.
         "gyro_bias_deg_h": {
-            "value": (
-                np.rad2deg(np.asarray(smooth.gyro_bias[k0] + errors.gyro_bias)) * 3600
-            ).tolist(),
+            "value": (np.rad2deg(np.asarray(smooth.gyro_bias[k0])) * 3600).tolist(),
             "sigma": (np.rad2deg(sig[k0, 9:12]) * 3600).tolist(),
         },
         "accel_bias_mg": {
-            "value": (np.asarray(smooth.accel_bias[k0] + errors.accel_bias) / 9.80665e-3).tolist(),
+            "value": (np.asarray(smooth.accel_bias[k0]) / 9.80665e-3).tolist(),
             "sigma": (sig[k0, 12:15] / 9.80665e-3).tolist(),
         },
     }
@@ -316,9 +315,11 @@ def run_best_flight(drop, imu, ic, errors, bias_sigma, events, log, gaps) -> tup
         cur_ic = InitialConditions(
             nav, sigma, f"forward filter across the gap at {gap.t_start:.2f} s"
         )
+        # The filter's bias states are absolute (started at ``errors``' biases, see
+        # ``filter_init``): carry them as they are, not added to the previous start.
         cur_err = cur_err._replace(
-            gyro_bias=jnp.asarray(cur_err.gyro_bias) + forward.gyro_bias[k],
-            accel_bias=jnp.asarray(cur_err.accel_bias) + forward.accel_bias[k],
+            gyro_bias=jnp.asarray(forward.gyro_bias[k]),
+            accel_bias=jnp.asarray(forward.accel_bias[k]),
         )
         cur_bs = (sig[9:12], sig[12:15])
         segs[-1]["growth_at_end"] = {kk: np.asarray(v).tolist() for kk, v in grow.items()}
