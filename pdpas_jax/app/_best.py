@@ -247,8 +247,10 @@ def run_best_flight(drop, imu, ic, errors, bias_sigma, events, log, gaps) -> tup
     if not seams:
         return run_best(drop, imu, ic, errors, bias_sigma, events, log)
     global _filter_and_smooth_jit
-    if _filter_and_smooth_jit is None:
-        _filter_and_smooth_jit = jax.jit(_filter_and_smooth, static_argnames=("gate",))
+    if _filter_and_smooth_jit is None:  # as run_best's: a later run_best passes decimation
+        _filter_and_smooth_jit = jax.jit(
+            _filter_and_smooth, static_argnames=("gate", "decimation")
+        )
     bounds = [0] + [k for k, _ in seams] + [t.size - 1]
     lengths = [b - a + 1 for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
     L = -(-max(lengths) // SHAPE_BUCKET) * SHAPE_BUCKET
