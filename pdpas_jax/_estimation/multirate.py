@@ -178,6 +178,7 @@ class EpochData(NamedTuple):
     y: Array  # (2, 3) innovations (position, velocity)
     sigma: Array  # (2, 3)
     active: Array  # (2, 3) bool
+    q_extra: Array = 0.0  # (n,) variance added over the epoch beyond Q_c (bridged IMU gaps)
 
 
 class MRFilterResult(NamedTuple):
@@ -295,6 +296,7 @@ def _epoch_cov(P: Array, e: EpochData, p: MRParams, n: int):
     Phi, P_pred)``."""
     Phi, F_mean = _transition(e, p.noise, n)
     Q_half = (0.5 * e.T) * _process_noise(e.C0, p, n)
+    Q_half = Q_half + 0.5 * jnp.diag(jnp.broadcast_to(e.q_extra, (n,)))
     P_pred = _sym(Phi @ (P + Q_half) @ Phi.T + Q_half)
 
     def fix():
@@ -388,8 +390,10 @@ def _fix_measurement(s: StepData, pred: NavState, v_start, C_pred, w_b, dt, leve
     )
 
 
-def _epoch(state: MRState, steps: StepData, n: int):
-    """One epoch: nominal steps, then the covariance step and the update at its end."""
+def _epoch(state: MRState, xs, n: int):
+    """One epoch: nominal steps, then the covariance step and the update at its end. ``xs``:
+    the epoch's steps and their extra process variance ((K, n) or None)."""
+    steps, extra = xs
     p = state.params
     nu = _n_u(n)
     carry = (
@@ -438,6 +442,11 @@ def _epoch(state: MRState, steps: StepData, n: int):
         y=y,
         sigma=sig,
         active=active,
+        q_extra=(
+            jnp.zeros(n)
+            if extra is None
+            else jnp.sum(jnp.where(steps.valid[:, None], extra, 0.0), axis=0)
+        ),
     )
     P_post, dx, info, _, _, P_pred = _epoch_cov(state.cov, e, p, n)
     nav_new, b_g, b_a, sensor = _inject(
@@ -477,6 +486,7 @@ def mr_filter(
     gate_probability: float | None = DEFAULT_GATE_PROBABILITY,
     decimation: int = 10,
     epochs_per_chunk: int = 32,
+    process_extra: Array | None = None,
 ) -> MRFilterResult:
     """Multi-rate closed-loop error-state EKF (module docstring); pure, ``jit`` with
     ``gate_probability``, ``decimation``, ``epochs_per_chunk`` static.
@@ -490,6 +500,11 @@ def mr_filter(
         sensor_rw: random-walk densities of the extra states (default zero).
         decimation: IMU steps per covariance epoch (1: the IMU-rate filter).
         epochs_per_chunk: epochs per checkpointed chunk (the smoother's recompute unit).
+        process_extra: (N - 1, n) variance added to the error state's diagonal over each IMU
+            step (step ``k`` ends at ``imu.t[k + 1]``), beyond the noise model's: the unknown
+            motion over a bridged IMU gap (zero elsewhere). Added in the covariance epoch
+            holding the step, half before and half after its transition, as ``Q_c``; the
+            smoother sees it too. None: none (and nothing compiled for it).
 
     Returns:
         :class:`MRFilterResult`; feed it to :func:`mr_smooth`.
@@ -545,17 +560,20 @@ def mr_filter(
         return x.reshape((n_chunks, E, K) + x.shape[1:])
 
     steps = StepData(*(pad_leaf(nm, x) for nm, x in zip(StepData._fields, steps, strict=True)))
+    extra = None
+    if process_extra is not None:
+        extra = pad_leaf("process_extra", jnp.asarray(process_extra, jnp.float64))
 
-    def run_chunk(st, chunk_steps):
-        return jax.lax.scan(partial(_epoch, n=n), st, chunk_steps)
+    def run_chunk(st, chunk_xs):
+        return jax.lax.scan(partial(_epoch, n=n), st, chunk_xs)
 
     run_chunk = jax.checkpoint(run_chunk)
 
-    def outer(st, chunk_steps):
-        new, out = run_chunk(st, chunk_steps)
+    def outer(st, chunk_xs):
+        new, out = run_chunk(st, chunk_xs)
         return new, (out, st)
 
-    final, (outs, checkpoints) = jax.lax.scan(outer, state, steps)
+    final, (outs, checkpoints) = jax.lax.scan(outer, state, (steps, extra))
     navs, epochs, info, var_pred, var_post, P_att, post = outs
     n_ep = n_chunks * E
     flat = lambda x: x.reshape((n_ep,) + x.shape[2:])  # noqa: E731

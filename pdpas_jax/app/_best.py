@@ -22,9 +22,9 @@ from .._estimation.noise import (
     initial_covariance,
 )
 from .._estimation.step import DEFAULT_GATE_PROBABILITY
-from ._flight import gap_growth, seam_indices
+from ._flight import gap_growth, gap_process_noise
 from ._initial import InitialConditions
-from ._records import FIX_BUCKET, SHAPE_BUCKET, Solution, pad_imu, trim
+from ._records import FIX_BUCKET, Solution, pad_imu, trim
 from ._sensor_model import noise_spec, sensor_prior
 from ._steps import StepLog
 
@@ -53,9 +53,19 @@ GATE_FAILURE_FRACTION = 0.5  # above this share of rejected fixes the gate is li
 
 
 def _filter_and_smooth(
-    initial, cov0, imu, fixes, noise, lever, errors, gate=True, decimation=BEST_DECIMATION
+    initial,
+    cov0,
+    imu,
+    fixes,
+    noise,
+    lever,
+    errors,
+    gate=True,
+    decimation=BEST_DECIMATION,
+    extra=None,
 ):
-    """The best method's multi-rate filter and smoother (the state size follows ``cov0``)."""
+    """The best method's multi-rate filter and smoother (the state size follows ``cov0``;
+    ``extra``: ``mr_filter``'s ``process_extra``, for bridged IMU gaps)."""
 
     forward = mr_filter(
         initial,
@@ -67,6 +77,7 @@ def _filter_and_smooth(
         errors=errors,
         gate_probability=DEFAULT_GATE_PROBABILITY if gate else None,
         decimation=decimation,
+        process_extra=extra,
     )
     return forward, mr_smooth(forward)
 
@@ -239,104 +250,47 @@ def sigma_rpy_at(sigma: dict, k: int) -> list[float]:
     return [float(sigma[c][k]) for c in ("sigma_roll_deg", "sigma_pitch_deg", "sigma_yaw_deg")]
 
 
-def run_best_flight(drop, imu, ic, errors, bias_sigma, events, log, gaps) -> tuple:
-    """The best method over a record with bridged gaps, one segment per bridged span (see the
-    module docstring). Without one it is :func:`run_best` unchanged. Returns the Solution."""
+def run_best_flight(drop, imu, ic, errors, bias_sigma, events, log, gaps) -> Solution:
+    """The best method over a record with bridged IMU gaps: one filter and smoother across
+    them, the bridge's measured error added as process noise over each span
+    (:func:`_flight.gap_process_noise`). Without a bridged span it is :func:`run_best`."""
     t = np.asarray(imu.t)
-    seams = seam_indices(t, gaps)
-    if not seams:
+    bridged = [g for g in gaps if not g.small and t[0] < g.t_end and g.t_start < t[-1]]
+    if not bridged:
         return run_best(drop, imu, ic, errors, bias_sigma, events, log)
     global _filter_and_smooth_jit
-    if _filter_and_smooth_jit is None:  # as run_best's: a later run_best passes decimation
+    if _filter_and_smooth_jit is None:
         _filter_and_smooth_jit = jax.jit(
             _filter_and_smooth, static_argnames=("gate", "decimation")
         )
-    bounds = [0] + [k for k, _ in seams] + [t.size - 1]
-    lengths = [b - a + 1 for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
-    L = -(-max(lengths) // SHAPE_BUCKET) * SHAPE_BUCKET
-    counts = [
-        int(((drop.gps["t"] > t[a]) & (drop.gps["t"] <= t[b])).sum())
-        for a, b in zip(bounds[:-1], bounds[1:], strict=True)
-    ]
-    M = -(-max(max(counts), 1) // FIX_BUCKET) * FIX_BUCKET
-    pieces, segs = [], []
-    cur_ic, cur_err, cur_bs = ic, errors, bias_sigma
-    offered = pos_upd = vel_upd = rejected = 0
-    lifted_any = False
-    first_fitted = None
-    for i, (a, b) in enumerate(zip(bounds[:-1], bounds[1:], strict=True)):
-        seg = jax.tree.map(lambda x, a=a, b=b: x[a : b + 1], imu)
-        n = b - a + 1
-        padded, _ = pad_imu(seg, length=L)
-        inp = best_inputs(drop, padded, cur_ic, cur_err, cur_bs, events)
-        fixes = fixes_from_drop(drop, t[a], t[b], after=True, size=M)
-        inp = inp._replace(fixes=fixes, n=n)
-        args = (inp.initial, inp.cov0, inp.imu, inp.fixes, inp.noise, inp.lever, inp.errors)
+    inp = best_inputs(drop, imu, ic, errors, bias_sigma, events)
+    extra = gap_process_noise(np.asarray(inp.imu.t), bridged, int(inp.cov0.shape[0]))
+    args = (inp.initial, inp.cov0, inp.imu, inp.fixes, inp.noise, inp.lever, inp.errors)
+    dec = max_decimation(inp.imu.t[: inp.n], inp.fixes.t, BEST_DECIMATION)
+    forward, smooth = log.run(
+        "best: EKF forward + RTS smoother (across bridged IMU gaps)",
+        _filter_and_smooth_jit,
+        *args,
+        decimation=dec,
+        extra=jnp.asarray(extra),
+    )
+    gate_lifted = gate_failed(inp.fixes, forward.fix_updates.rejected)
+    if gate_lifted:
         forward, smooth = log.run(
-            f"best: segment {i + 1}: EKF + RTS", _filter_and_smooth_jit, *args
+            "best: EKF + RTS again without the gate",
+            _filter_and_smooth_jit,
+            *args,
+            gate=False,
+            decimation=dec,
+            extra=jnp.asarray(extra),
         )
-        lifted = gate_failed(inp.fixes, forward.fix_updates.rejected)
-        if lifted:
-            forward, smooth = log.run(
-                f"best: segment {i + 1}: again without the gate",
-                _filter_and_smooth_jit,
-                *args,
-                gate=False,
-            )
-        sol = best_solution(inp, smooth, forward.fix_updates, lifted)
-        keep = n - 1 if i < len(seams) else n
-        pieces.append((sol, keep))
-        first_fitted = first_fitted or sol.fitted
-        d = sol.diagnostics
-        offered += d["gps_fixes_offered"]
-        pos_upd += d["gps_position_updates"]
-        vel_upd += d["gps_velocity_updates"]
-        rejected += d["gps_rejected_by_gate"]
-        lifted_any |= lifted
-        segs.append(
-            {
-                "t_start": float(t[a]) + drop.epoch,
-                "t_end": float(t[b]) + drop.epoch,
-                "gate_lifted": lifted,
-                "gps_fixes": d["gps_fixes_offered"],
-            }
-        )
-        if i == len(seams):
-            break
-        # carry the forward filter's state at the seam into the next segment, covariance grown
-        k = n - 1
-        gap = seams[i][1]
-        grow = gap_growth(gap)
-        sig = np.asarray(forward.sigma[k])
-        nav = jax.tree.map(lambda x, k=k: x[k], forward.nav)
-        sigma = {
-            "pos_m": np.hypot(sig[0:3], grow["pos_m"]).tolist(),
-            "vel_m_s": np.hypot(sig[3:6], grow["vel_m_s"]).tolist(),
-            "att_rad": np.hypot(np.asarray(forward.sigma_rpy[k]), grow["att_rad"]).tolist(),
+    sol = best_solution(inp, smooth, forward.fix_updates, gate_lifted)
+    sol.diagnostics["bridged_gaps"] = [
+        {
+            "t_start": g.t_start + drop.epoch,
+            "t_end": g.t_end + drop.epoch,
+            "growth": {k: np.asarray(v).tolist() for k, v in gap_growth(g).items()},
         }
-        cur_ic = InitialConditions(
-            nav, sigma, f"forward filter across the gap at {gap.t_start:.2f} s"
-        )
-        # The filter's bias states are absolute (started at ``errors``' biases, see
-        # ``filter_init``): carry them as they are, not added to the previous start.
-        cur_err = cur_err._replace(
-            gyro_bias=jnp.asarray(forward.gyro_bias[k]),
-            accel_bias=jnp.asarray(forward.accel_bias[k]),
-        )
-        cur_bs = (sig[9:12], sig[12:15])
-        segs[-1]["growth_at_end"] = {kk: np.asarray(v).tolist() for kk, v in grow.items()}
-    nav = jax.tree.map(
-        lambda *xs: jnp.concatenate(xs),
-        *[jax.tree.map(lambda x, m=m: x[:m], s.nav) for s, m in pieces],
-    )
-    sigma = {c: np.concatenate([s.sigma[c][:m] for s, m in pieces]) for c in pieces[0][0].sigma}
-    diagnostics = dict(pieces[0][0].diagnostics)
-    diagnostics.update(
-        gps_fixes_offered=offered,
-        gps_position_updates=pos_upd,
-        gps_velocity_updates=vel_upd,
-        gps_rejected_by_gate=rejected,
-        gate_lifted=lifted_any,
-        segments=segs,
-    )
-    return Solution("best", nav, sigma, first_fitted, diagnostics)
+        for g in bridged
+    ]
+    return sol

@@ -24,11 +24,10 @@ drop chain takes from the aircraft (the 1553 heading, the stationary span stated
 * **Biases** (:func:`flight_biases`): the mean rate of a motionless span at the start (the
   Earth rate removed with the attitude found above), else zero with the turn-on prior.
 * **Dropouts** (:func:`run_best_flight`): the data layer bridges IMU gaps of up to 10 s
-  (:mod:`pdpas_jax._data.gaps`). A bridged span splits the best method into segments: the
-  forward filter's state at the gap's start is carried into the next segment with its
-  covariance grown by the bridge's measured error for the gap's length (attitude, velocity,
-  position), and each segment is smoothed on its own (the smoother does not carry information
-  back across a bridged span: the state there is known only to the grown covariance).
+  (:mod:`pdpas_jax._data.gaps`). One filter and one smoother run across every bridged span,
+  with the bridge's measured error for the gap added as process noise over it (attitude and
+  velocity random walks; the position follows: :func:`gap_process_noise`), so the smoother
+  carries the fixes on both sides across the span, weighed by that error.
 """
 
 from __future__ import annotations
@@ -47,6 +46,7 @@ from .._core.state import Imu, NavState
 from .._data.drop import Drop
 from .._data.gaps import ImuGap
 from .._estimation.alignment import coarse_align
+from .._estimation.error_dynamics import ATT, VEL
 from .._estimation.gps import DEFAULT_POS_SIGMA_M, DEFAULT_VEL_SIGMA_M_S
 from .._estimation.noise_id import CONSUMER_MEMS_DEFAULT, estimate_noise, find_motionless
 
@@ -343,13 +343,32 @@ def gap_mask(drop: Drop, imu_t: np.ndarray) -> np.ndarray:
     return drop.imu["gap"].to_numpy(bool)[idx]
 
 
-def seam_indices(imu_t: np.ndarray, gaps: list[ImuGap]) -> list[tuple[int, ImuGap]]:
-    """Sample index of each bridged (not small) gap's start inside ``imu_t``."""
-    out = []
+def gap_process_noise(imu_t: np.ndarray, gaps: list[ImuGap], n_error: int) -> np.ndarray | None:
+    """The filter's extra process variance over the bridged spans (``mr_filter``'s
+    ``process_extra``): ``(N - 1, n_error)``, zero outside the spans, None without one.
+
+    Over a bridged span the bridge's measured error (:class:`ImuGap`) enters as a random walk
+    spread evenly in time: attitude (tilt from the two horizontal body axes, yaw from the
+    vertical one, the vehicle near level) and velocity (the velocity increment's error). The
+    tilt's effect on the velocity, and both on the position, follow from the error dynamics
+    over the span; :func:`gap_growth` gives their end-of-span size for the summary. Why one
+    filter and smoother across the span rather than a restart after it: the state after a
+    gap is the state before it plus the bridge's error, so the smoother carries the fixes on
+    each side across it, weighed by that error (a restart throws away the correlation, the
+    sensor-error states and, for the smoother, every fix on the other side)."""
+    t = np.asarray(imu_t, np.float64)
+    out = np.zeros((t.size - 1, n_error))
+    used = False
     for g in gaps:
-        if g.small or not (imu_t[0] < g.t_start < imu_t[-1]):
+        if g.small or g.length_s <= 0:
             continue
-        out.append((int(np.searchsorted(imu_t, g.t_start)), g))
-    return out
-
-
+        in_span = (t[1:] > g.t_start) & (t[1:] <= g.t_end + 1e-9)
+        if not in_span.any():
+            continue
+        used = True
+        w = np.diff(t)[in_span] / g.length_s
+        grow = gap_growth(g)
+        dv = float(np.max(g.sigma_dv_m_s))
+        out[in_span, ATT] += np.asarray(grow["att_rad"]) ** 2 * w[:, None]
+        out[in_span, VEL] += dv**2 * w[:, None]
+    return out if used else None
