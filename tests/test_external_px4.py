@@ -1,6 +1,10 @@
-"""Short version of experiments/external_px4.py: the real PX4 log's first 40 s as a flight,
-all GPS and one 8 s window withheld (data from ../shared, never copied into the repo; licence
-BSD 3-clause, Lorenz Meier, see ../shared/data/px4-log376/LICENSE)."""
+"""Short version of experiments/external_px4.py: the real PX4 log's first 52 s as a flight
+(the 2.5 s logger dropout at 46 s bridged), all GPS, one 8 s window withheld and one across
+the dropout (data from ../shared, never copied into the repo; licence BSD 3-clause, Lorenz
+Meier, see ../shared/data/px4-log376/LICENSE).
+
+One module fixture, one compilation: the slice keeps the fix counts of its three runs in one
+padding bucket, so the withheld runs reuse the first run's compiled filter (about 40 s CPU)."""
 
 import importlib.util
 import sys
@@ -28,20 +32,29 @@ def _study():
     return mod
 
 
+SLICE_S = 52.0
+
+
 @pytest.fixture(scope="module")
 def short(tmp_path_factory):
     ext = _study()
     folder = ext.import_log(tmp_path_factory.mktemp("px4") / "px4-log376", LOG)
-    drop = ext.load(folder, t_end_s=40.0)
+    drop = ext.load(folder, t_end_s=SLICE_S)
     t0 = float(drop.imu["t"].iloc[0])
-    return ext, drop, ext.run(drop), ext.run(drop, [(t0 + 25.0, t0 + 33.0)])
+    return (
+        ext,
+        drop,
+        ext.run(drop),
+        ext.run(drop, [(t0 + 25.0, t0 + 33.0)]),
+        ext.run(drop, [(t0 + 43.0, t0 + 50.0)]),
+    )
 
 
 def test_all_gps_residuals_and_no_drop_events(short):
-    ext, drop, base, _ = short
+    ext, drop, base, _, _ = short
     u = base["used"]
     assert ext.rms(u["horiz"]) < 0.8
-    assert ext.rms(u["vel"]) < 0.25
+    assert ext.rms(u["vel"]) < 0.2
     assert ext.rms(u["vert"]) < 1.0
     s = base["summary"]
     assert s["kind"] == "flight"
@@ -54,13 +67,41 @@ def test_all_gps_residuals_and_no_drop_events(short):
     assert abs(base["frame"]["t"].iloc[0] - (float(drop.imu["t"].iloc[0]) + drop.epoch)) < 1e-6
 
 
+def test_dropout_bridged_in_one_solution_and_biases_not_doubled(short):
+    _, _, base, _, _ = short
+    s = base["summary"]
+    best = s["methods"]["best"]
+    (gap,) = best["diagnostics"]["bridged_gaps"]
+    assert 2.0 < gap["t_end"] - gap["t_start"] < 3.0
+    # the bridge's own error, not a vibration-sized one: tilt under 20 deg, velocity under 5 m/s
+    assert max(gap["growth"]["att_rad"][:2]) < 0.35 and max(gap["growth"]["vel_m_s"]) < 5.0
+    assert base["frame"]["gap"].sum() > 500  # ~2.5 s at 250 Hz marked
+    assert not best["diagnostics"]["gate_lifted"]
+    # The fitted gyro bias is the filter's (absolute) estimate: next to the motionless span's
+    # mean rate (~ -200, -130, +400 deg/h on this board), not twice it.
+    fitted = np.asarray(best["fitted"]["gyro_bias_deg_h"]["value"])
+    span = np.asarray(s["stationary_calibration"]["gyro_bias_deg_h"]["value"])
+    assert np.abs(fitted - span).max() < 60.0
+
+
 def test_withheld_window_error_and_coverage(short):
-    ext, _, _, held = short
+    ext, _, _, held, _ = short
     stats = ext.withheld_stats(held)
     assert stats["n_withheld_fixes"] >= 35
     assert stats["max_horiz_m"] < 2.5
     assert stats["max_vert_m"] < 2.0
-    assert 50.0 <= stats["coverage_2sigma_pct"] <= 100.0
+    assert 80.0 <= stats["coverage_2sigma_pct"] <= 100.0
+
+
+def test_withheld_window_across_the_dropout(short):
+    """GPS withheld from 3 s before the bridged dropout to 1.4 s after it: the smoother carries
+    the fixes on both sides across the bridge."""
+    ext, _, _, _, across = short
+    stats = ext.withheld_stats(across)
+    assert stats["n_withheld_fixes"] >= 20
+    assert stats["max_horiz_m"] < 2.5
+    assert stats["max_vert_m"] < 2.0
+    assert stats["coverage_2sigma_pct"] >= 80.0
 
 
 def test_licence_notice_travels_with_the_results():

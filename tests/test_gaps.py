@@ -105,3 +105,32 @@ def test_no_gap_comes_back_unchanged():
     out, gaps = bridge_gaps(d)
     assert out is d and gaps == []
     assert dataclasses.is_dataclass(out)
+
+
+def test_vibrating_rate_is_averaged_and_the_bridge_error_is_its_own():
+    """A steady turn under vibration (a multicopter): the rate over a few samples is mostly
+    vibration, which a bridge would multiply by the gap's length. The bridge averages over the
+    span that the record around the gap shows best, and reports that bridge's error."""
+    rng = np.random.default_rng(3)
+    t_full = np.arange(0.0, 40.0, 1.0 / RATE)
+    turn = np.array([0.0, 0.0, 0.2])  # rad/s, steady
+    vib = 0.5 * np.sin(2 * np.pi * 23.0 * t_full)[:, None] * np.array([1.0, 0.7, 0.4])
+    w = turn + vib + 0.05 * rng.standard_normal((t_full.size, 3))
+    keep = ~((t_full > 20.0) & (t_full < 23.0))
+    t, w = t_full[keep], w[keep]
+    idt = np.full(t.size, 1.0 / RATE)
+    f = np.tile(np.array([0.0, 0.0, -9.8]) / RATE, (t.size, 1))
+    d = _drop(t, w / RATE, f, extra={"gyro_integral_dt_s": idt, "accel_integral_dt_s": idt})
+    out, gaps = bridge_gaps(d)
+    (g,) = [g for g in gaps if not g.small]
+    imu = out.imu
+    in_gap = (imu["t"] > g.t_start) & (imu["t"] <= g.t_end)
+    bridged = imu.loc[in_gap, ["dthx", "dthy", "dthz"]].to_numpy().sum(axis=0)
+    true = turn * g.length_s  # the vibration integrates to (almost) nothing over 3 s
+    err = np.abs(bridged - true)
+    # A 5-sample mean of this rate is off by up to 0.5 rad/s, 1.5 rad over the gap.
+    assert err.max() < 0.05
+    # The reported sigma is the chosen bridge's error on the record around the gap: small,
+    # and not below the error actually made here by much.
+    assert np.all(g.sigma_angle_rad < 0.05)
+    assert np.all(err < 5.0 * g.sigma_angle_rad + 0.01)

@@ -94,3 +94,43 @@ def test_extended_outage_covariance_is_larger_and_runs(drop_inputs, runs):
     # The extra states keep their prior where unobservable and never grow past it.
     s_prior = np.asarray(prior.sigmas(27))
     assert np.all(np.asarray(s27.sigma[:n, 15:]) <= s_prior * 1.0001)
+
+
+@jax.jit
+def _multirate_extra(initial, cov0, imu, fixes, noise, lever, errors, extra):
+    f = mr_filter(
+        initial, cov0, imu, fixes, noise, lever, errors=errors, decimation=10, process_extra=extra
+    )
+    return f, mr_smooth(f)
+
+
+def test_process_extra_grows_the_covariance_over_its_span_only(runs):
+    """``process_extra`` (a bridged IMU gap's noise): zero changes nothing; over a span it
+    grows the filter's attitude and velocity sigma there by what was added, and the smoother
+    stays finite and no larger than the filter."""
+    inp, _, (f_mr, s_mr) = runs
+    n = inp.n
+    args15 = (inp.initial, inp.cov0[:15, :15], inp.imu, inp.fixes, inp.noise, inp.lever)
+    steps = inp.imu.t.shape[0] - 1
+    zero = np.zeros((steps, 15))
+    f0, s0 = _multirate_extra(*args15, inp.errors, zero)
+    np.testing.assert_allclose(np.asarray(f0.sigma[:n]), np.asarray(f_mr.sigma[:n]), rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(s0.nav.h_m[:n]), np.asarray(s_mr.nav.h_m[:n]), atol=1e-9)
+    t = np.asarray(inp.imu.t)
+    span = (t[1:] > t[0] + 20.0) & (t[1:] <= t[0] + 22.0)
+    att, vel = 0.05, 0.5  # rad, m/s over the span
+    extra = zero.copy()
+    w = np.diff(t)[span] / 2.0
+    extra[span, 6:9] = att**2 * w[:, None]
+    extra[span, 3:6] = vel**2 * w[:, None]
+    f1, s1 = _multirate_extra(*args15, inp.errors, extra)
+    before = np.searchsorted(t, t[0] + 19.9)
+    after = np.searchsorted(t, t[0] + 22.0)
+    np.testing.assert_allclose(np.asarray(f1.sigma[before]), np.asarray(f0.sigma[before]))
+    sig0, sig1 = np.asarray(f0.sigma[after]), np.asarray(f1.sigma[after])
+    # at least what was added (in quadrature), less any fix applied at the end of the span
+    assert np.all(sig1[6:9] ** 2 - sig0[6:9] ** 2 > 0.5 * att**2)
+    assert np.all(sig1[6:9] ** 2 - sig0[6:9] ** 2 < 1.5 * att**2)
+    assert np.all(sig1[3:6] > sig0[3:6])
+    ss = np.asarray(s1.sigma[:n])
+    assert np.all(np.isfinite(ss)) and np.all(ss <= np.asarray(f1.sigma[:n]) * 1.0001 + 1e-12)

@@ -50,7 +50,11 @@ def slice_imu(imu: Imu, t0: float, t1: float = np.inf) -> Imu:
 SHAPE_BUCKET = 4096  # IMU samples: processed records are padded to a multiple of this
 
 
-FIX_BUCKET = 64  # GPS fixes, likewise
+# GPS fixes, likewise. Coarse on purpose: the filter's cost does not grow with padded fixes
+# (they are placed on IMU steps once), while every new bucket is a compilation (~40 s CPU
+# for the 27-state filter and smoother): a record reprocessed with a few fixes withheld or
+# lost should reuse its compilation.
+FIX_BUCKET = 256
 
 
 def pad_imu(imu: Imu, multiple: int = SHAPE_BUCKET, length: int | None = None) -> tuple[Imu, int]:
