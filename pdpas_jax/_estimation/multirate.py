@@ -54,6 +54,13 @@ is the second-order expansion of ``exp(F_mean T)``, whose neglected terms are th
 equal ``step.py``'s. ``Q_c`` is taken at the epoch's start attitude (identical for the
 isotropic noise of a datasheet).
 
+Extra process noise (``process_extra``). Over a bridged IMU gap (a logger dropout filled with
+constant-rate increments) the increments are a guess whose error the data layer measures; the
+application passes it as per-step variance on the error state's diagonal, summed over the
+epoch and added, like ``Q_c``, half before and half after the transition. The smoother
+recomputes the epoch covariances from the same :class:`EpochData`, so it weighs the fixes on
+either side of a gap by that error.
+
 GPS fixes. A fix is placed on its IMU step as in ``step.py`` (shifted by the nominal motion to
 the step's end) and its innovation is formed with the nominal state of that step; the update
 is applied at the epoch's end, with the error at the fix time related to the one at the epoch's
