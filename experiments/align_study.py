@@ -138,18 +138,68 @@ def navego(name, seconds=150.0):
     }
 
 
+def navego_pipeline(name, seconds=150.0):
+    """The whole flight chain (``process_drop``, ``kind = "flight"``, ``ini_align`` removed)
+    from each of the eight first heading hypotheses: the bank hands its heading to the main
+    filter once known, which estimates the gyro biases with every fix; the end yaw must agree.
+    (The bank alone, above, carries a 3 deg/s z-gyro bias on imu1, beyond its consumer prior
+    of about 1 deg/s, and its heading wanders by ~10 deg with that estimate.)"""
+    import dataclasses
+    import warnings
+
+    from pdpas_jax.app import process_drop
+
+    folder = SHARED / "navego-synthetic"
+    drop = pj.import_navego(folder, imu=name)
+    raw = dict(drop.settings.raw)
+    raw["source"] = {
+        k: v for k, v in raw.get("source", {}).items() if not k.startswith("ini_align")
+    }
+    drop = dataclasses.replace(
+        drop, settings=dataclasses.replace(drop.settings, kind="flight", raw=raw)
+    )
+    t0 = float(drop.imu["t"].iloc[0])
+    drop = dataclasses.replace(
+        drop,
+        imu=drop.imu[drop.imu["t"] <= t0 + seconds].reset_index(drop=True),
+        gps=drop.gps[drop.gps["t"] <= t0 + seconds].reset_index(drop=True),
+    )
+    ref = sio.loadmat(folder / "ref.mat", squeeze_me=True, struct_as_record=False)["ref"]
+    ends, errs = [], []
+    for y0 in STARTS:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            r = process_drop(drop, ("best",), progress=None, yaw0_rad=float(y0))
+        f = r.frames["best"]
+        ends.append(float(f["yaw_deg"].iloc[-1]))
+        t_end = float(f["t"].iloc[-1])
+        truth = math.degrees(float(np.interp(t_end, ref.t, np.unwrap(ref.yaw))))
+        errs.append(float(_wrap_deg(ends[-1] - truth)))
+    y = np.radians(np.asarray(ends))[:, None]
+    return {
+        "record": f"navego-{name} (whole flight chain)",
+        "seconds": seconds,
+        "spread_end_deg": float(_spread_deg(y)[0]),
+        "yaw_end_deg": ends,
+        "yaw_err_end_deg": errs,
+    }
+
+
 def main():
     rows = [px4(), navego("imu1"), navego("imu2")]
+    chain = navego_pipeline("imu1")
     targets = []
     for r in rows:
         targets.append(target(f"{r['record']}: every heading start converges (yaw spread at the "
                               "end <= 2 deg)", r["spread_end_deg"], 2.0, "deg", True))
+    targets.append(target(f"{chain['record']}: every heading start converges (yaw spread at "
+                          "the end <= 2 deg)", chain["spread_end_deg"], 2.0, "deg", True))
     for r in rows[1:]:
         targets.append(target(f"{r['record']}: coarse-alignment yaw error (no ini_align)",
                               abs(r["align_yaw_err_deg"]), 5.0, "deg", True))
-    for r in rows:
+    for r in rows + [chain]:
         print(r)
-    write_results(__file__, targets, records=rows)
+    write_results(__file__, targets, records=rows + [chain])
 
 
 if __name__ == "__main__":
