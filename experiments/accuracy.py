@@ -8,9 +8,14 @@ acquisition): horizontal and vertical position error RMS and total attitude erro
 also: the smoothed position error at first motion next to the initial condition's own error there
 (the best method must never be worse than the IC alone), and the share of position errors within
 two reported sigmas per phase (pooled per IMU grade: an honest uncertainty covers ~95 %).
-The simulator's receiver model is written with the results (``receiver_model``).
+The simulator's receiver is the modern one (``GpsModel.modern()``: white 1.0 / 1.0 / 2.0 m n, e, d,
+Gauss-Markov 0.5 / 0.5 / 1.0 m over 60 s), named explicitly and written with the results
+(``receiver_model``). Per drop and per grade the 2-sigma coverage of the position errors is
+given per phase (aircraft: first motion to exit; exit_to_gps; canopy_gps), with the reported
+sigmas as the method writes them.
 
-Run: ``python experiments/accuracy.py [--seeds 10] [--quick]``.
+Run: ``nice -n 5 python experiments/accuracy.py [--seeds 3] [--quick]`` (3 scenarios x 3 IMU
+grades x seeds short drops; ~30 s a drop warm on 2 shared cores, ~15 min in all).
 Writes ``experiments/results/accuracy.json`` and ``experiments/results/accuracy.png``.
 """
 
@@ -32,9 +37,10 @@ sys.path.insert(0, str(Path(__file__).parent))
 from _common import RESULTS, print_table, target, target_range, write_results  # noqa: E402
 
 SCENARIOS = ("cds", "personnel", "guided")
-# The simulator's receiver (pdpas_jax._sim GpsModel defaults), stated with the results: the floor
-# no INS processing goes below is its correlated error at both ends of the outage.
-RECEIVER_MODEL = {k: getattr(pj.GpsModel(), k) for k in pj.GpsModel.__dataclass_fields__}
+# The simulator's receiver, named and stated with the results: the floor no INS processing goes
+# below is its correlated error at both ends of the outage.
+RECEIVER = "modern"
+RECEIVER_MODEL = pj.GpsModel.modern().describe()
 PRESETS = ("tactical", "consumer", "paper")
 PHASE = "exit_to_gps"
 
@@ -90,8 +96,9 @@ def _coverage(result) -> dict:
 
 
 def one_drop(scenario: str, preset: str, seed: int) -> dict:
-    sim = pj.simulate_drop(scenario, preset, seed=seed, duration="short")
-    result = process_drop(sim.drop, ("paper", "best"), log=StepLog(None))
+    sim = pj.simulate_drop(scenario, preset, seed=seed, duration="short", receiver=RECEIVER)
+    log = StepLog(None)
+    result = process_drop(sim.drop, ("paper", "best"), log=log)
     row = {
         "scenario": scenario,
         "imu": preset,
@@ -110,6 +117,7 @@ def one_drop(scenario: str, preset: str, seed: int) -> dict:
     row.update(_start_errors(result, sim.drop))
     row.update(_coverage(result))
     row["gate_lifted"] = bool(result.summary["methods"]["best"]["diagnostics"].get("gate_lifted"))
+    row["best_seconds"] = sum(s["seconds"] for s in log.steps if s["step"].startswith("best:"))
     return row
 
 
@@ -152,7 +160,7 @@ def figure(rows: list[dict], path: Path) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--seeds", type=int, default=10)
+    ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--quick", action="store_true", help="2 seeds (a smoke run)")
     args = ap.parse_args()
     n_seeds = 2 if args.quick else args.seeds
@@ -167,8 +175,14 @@ def main() -> None:
                 print(
                     f"[{len(rows):3d}/{total}] {scenario:9s} {preset:8s} seed {seed:2d}: "
                     f"horiz paper {r['paper_horiz_m']:7.2f} best {r['best_horiz_m']:6.2f} m, "
-                    f"vert paper {r['paper_vert_m']:6.2f} best {r['best_vert_m']:6.2f} m "
-                    f"({time.perf_counter() - t0:5.0f} s)",
+                    f"vert paper {r['paper_vert_m']:6.2f} best {r['best_vert_m']:6.2f} m; "
+                    f"start h/v best {r['best_start_horiz_m']:4.2f}/{r['best_start_vert_m']:4.2f}"
+                    f" IC {r['ic_start_horiz_m']:4.2f}/{r['ic_start_vert_m']:4.2f} m; cover "
+                    + "/".join(
+                        f"{100 * r[f'cover_{ph}_within'] / max(r[f'cover_{ph}_n'], 1):3.0f}"
+                        for ph in PHASES
+                    )
+                    + f" % ({time.perf_counter() - t0:5.0f} s)",
                     flush=True,
                 )
     summary = []
@@ -199,6 +213,8 @@ def main() -> None:
                 "best_att_deg": rms("best_att_deg", sel),
                 "best_start_horiz_m": rms("best_start_horiz_m", sel),
                 "ic_start_horiz_m": rms("ic_start_horiz_m", sel),
+                "best_start_vert_m": rms("best_start_vert_m", sel),
+                "ic_start_vert_m": rms("ic_start_vert_m", sel),
                 "cover_aircraft": cover["aircraft"],
                 "cover_exit_to_gps": cover["exit_to_gps"],
                 "cover_canopy_gps": cover["canopy_gps"],
@@ -276,6 +292,7 @@ def main() -> None:
         seeds=n_seeds,
         seconds=time.perf_counter() - t0,
         receiver_model=RECEIVER_MODEL,
+        best_seconds_median=float(np.median([r["best_seconds"] for r in rows[1:] or rows])),
     )
 
 
