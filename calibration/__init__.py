@@ -40,6 +40,8 @@ from ._aircraft import aircraft_data as aircraft_data
 from ._aircraft import aircraft_initial_state as aircraft_initial_state
 from ._aircraft import fit_rigging as fit_rigging
 from ._aircraft import load_state as load_state
+from ._runin import RunInAntenna as RunInAntenna
+from ._runin import runin_antenna as runin_antenna
 from ._covariance import Uncertainty as Uncertainty
 from ._covariance import gauss_newton_uncertainty as gauss_newton_uncertainty
 from ._euler import EulerFit as EulerFit

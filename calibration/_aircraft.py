@@ -36,6 +36,7 @@ import pdpas_jax as pj
 
 from ._covariance import gauss_newton_uncertainty
 from ._lm import exact_linearize, levenberg_marquardt
+from ._runin import RunInAntenna, runin_antenna
 from ._stationary import level_angles
 
 DEG = np.pi / 180.0
@@ -84,6 +85,7 @@ class AircraftIC(NamedTuple):
     C_na: Array  # (3, 3) aircraft attitude (maps the station offset into NED)
     rigging_rpy: Array  # (3,) rad, the rigging offset used
     rigging_sigma: Array  # (3,) rad
+    runin: RunInAntenna | None = None  # the run-in blend of bus and re-broadcast fixes, if used
 
 
 class RiggingFit(NamedTuple):
@@ -255,6 +257,7 @@ def aircraft_initial_state(
     bus_position_sigma_m=(2.0, 2.0, 3.0),
     bus_velocity_sigma_m_s: float = 0.1,
     rigging_kwargs=None,
+    runin_window_s: float | None = None,
 ) -> AircraftIC:
     """The load's state at ``t`` (default: first motion) from the 1553 bus, with the rigging
     offset given or fitted from the clinometer.
@@ -271,6 +274,9 @@ def aircraft_initial_state(
             input standard deviations, propagated to the state's by the exact Jacobian of
             :func:`load_state`.
         rigging_kwargs: passed to :func:`fit_rigging`.
+        runin_window_s: s of run-in before ``t`` whose re-broadcast GPS fixes are blended with
+            the bus for the antenna position (:func:`calibration.runin_antenna`); None (the
+            default): the interpolated bus sample alone (the paper's step 1).
 
     Returns:
         ``AircraftIC``.
@@ -279,6 +285,21 @@ def aircraft_initial_state(
     if antenna_to_load_a is None:
         antenna_to_load_a = drop.settings.antenna_to_load_station_m or (0.0, 0.0, 0.0)
     ac = aircraft_data(drop, t)
+    runin = None
+    if runin_window_s is not None:
+        runin = runin_antenna(
+            drop, t, window_s=runin_window_s, bus_position_sigma_m=bus_position_sigma_m
+        )
+    antenna_sigma = jnp.asarray(bus_position_sigma_m, jnp.float64)
+    if runin is not None:
+        R_M, R_N = pj.radii(ac.lat_rad)
+        dn = runin.correction_n
+        ac = ac._replace(
+            lat_rad=ac.lat_rad + dn[0] / (R_M + ac.h_m),
+            lon_rad=ac.lon_rad + dn[1] / ((R_N + ac.h_m) * jnp.cos(ac.lat_rad)),
+            h_m=ac.h_m - dn[2],
+        )
+        antenna_sigma = jnp.asarray(runin.sigma_n, jnp.float64)
     if isinstance(rigging, str) and rigging == "fit" and drop.tilt is not None:
         rf = fit_rigging(drop, t, **(rigging_kwargs or {}))
         rig, rig_sigma = rf.rpy, rf.sigma
@@ -300,7 +321,7 @@ def aircraft_initial_state(
     lever_n = C_na @ d_a
     heading_var = (bus_attitude_sigma_deg[2] * DEG) ** 2
     pos_var = (
-        jnp.asarray(bus_position_sigma_m, jnp.float64) ** 2
+        antenna_sigma**2
         + offset_sigma_m**2
         + heading_var * jnp.array([lever_n[1] ** 2, lever_n[0] ** 2, 0.0])
     )
@@ -313,4 +334,5 @@ def aircraft_initial_state(
         C_na,
         rig,
         rig_sigma,
+        runin,
     )
