@@ -40,8 +40,6 @@ from ._aircraft import aircraft_data as aircraft_data
 from ._aircraft import aircraft_initial_state as aircraft_initial_state
 from ._aircraft import fit_rigging as fit_rigging
 from ._aircraft import load_state as load_state
-from ._runin import RunInAntenna as RunInAntenna
-from ._runin import runin_antenna as runin_antenna
 from ._covariance import Uncertainty as Uncertainty
 from ._covariance import gauss_newton_uncertainty as gauss_newton_uncertainty
 from ._euler import EulerFit as EulerFit
@@ -68,6 +66,8 @@ from ._lbfgs import fit_joint_lbfgs as fit_joint_lbfgs
 from ._lm import LMConfig as LMConfig
 from ._lm import LMResult as LMResult
 from ._lm import levenberg_marquardt as levenberg_marquardt
+from ._runin import RunInAntenna as RunInAntenna
+from ._runin import runin_antenna as runin_antenna
 from ._spline import SplineBasis as SplineBasis
 from ._spline import knot_count as knot_count
 from ._spline import spline_basis as spline_basis

@@ -64,9 +64,9 @@ def _start_errors(result, drop) -> dict:
         "best_start_vert_m": float(abs(d_best[2])),
     }
     ic = result.summary["initial_conditions"]
+    o = drop.settings.origin
+    origin = (np.deg2rad(o.lat_deg), np.deg2rad(o.lon_deg), o.h_m)
     if "lat_deg" in ic:
-        o = drop.settings.origin
-        origin = (np.deg2rad(o.lat_deg), np.deg2rad(o.lon_deg), o.h_m)
         r_ic = np.asarray(
             pj.geodetic_to_ned(
                 np.deg2rad(ic["lat_deg"]), np.deg2rad(ic["lon_deg"]), ic["h_m"], origin
@@ -77,6 +77,20 @@ def _start_errors(result, drop) -> dict:
         out["ic_start_vert_m"] = float(abs(d_ic[2]))
     else:  # a pipeline that does not report the IC's position
         out["ic_start_horiz_m"] = out["ic_start_vert_m"] = float("nan")
+    # The start the best method itself took (the run-in blend of bus and re-broadcast fixes).
+    st = result.summary["methods"]["best"]["diagnostics"].get("start")
+    if st is not None:
+        r_st = np.asarray(
+            pj.geodetic_to_ned(
+                np.deg2rad(st["lat_deg"]), np.deg2rad(st["lon_deg"]), st["h_m"], origin
+            )
+        ) + np.asarray(st["v_n_m_s"]) * (fm - (st["t"] - drop.epoch))
+        d_st = r_st - r_true
+        out["start_ic_horiz_m"] = float(np.hypot(d_st[0], d_st[1]))
+        out["start_ic_vert_m"] = float(abs(d_st[2]))
+    else:
+        out["start_ic_horiz_m"] = out["ic_start_horiz_m"]
+        out["start_ic_vert_m"] = out["ic_start_vert_m"]
     return out
 
 
@@ -92,6 +106,23 @@ def _coverage(result) -> dict:
                 within += c["within_2sigma"] * c["n"]
                 total += c["n"]
         out[f"cover_{phase}_within"], out[f"cover_{phase}_n"] = within, total
+    # Sum of squared normalised errors (error / reported sigma) of n, e, d per phase: their
+    # RMS is 1 for an honest sigma (coverage alone says little on a few drops, whose errors
+    # are correlated over the whole outage).
+    series = result.errors["best"]["truth"]["series"]
+    t = series["t"].to_numpy()
+    spans = result.errors["best"]["truth"].get("spans", {})
+    for phase in PHASES:
+        ss = nn = 0.0
+        span = spans.get(phase)
+        if span is not None:
+            m = (t >= span[0]) & (t <= span[1])
+            for q, sc in zip(POS_AXES, ("sigma_n", "sigma_e", "sigma_d"), strict=True):
+                if sc in series:
+                    z = series[q].to_numpy()[m] / series[sc].to_numpy()[m]
+                    z = z[np.isfinite(z)]
+                    ss, nn = ss + float(np.sum(z**2)), nn + z.size
+        out[f"nees_{phase}_sum"], out[f"nees_{phase}_n"] = ss, nn
     return out
 
 
@@ -162,13 +193,15 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--quick", action="store_true", help="2 seeds (a smoke run)")
+    ap.add_argument("--imu", nargs="+", default=list(PRESETS), choices=PRESETS)
     args = ap.parse_args()
+    presets = tuple(args.imu)
     n_seeds = 2 if args.quick else args.seeds
     rows = []
     t0 = time.perf_counter()
-    total = len(SCENARIOS) * len(PRESETS) * n_seeds
+    total = len(SCENARIOS) * len(presets) * n_seeds
     for scenario in SCENARIOS:
-        for preset in PRESETS:
+        for preset in presets:
             for seed in range(n_seeds):
                 rows.append(one_drop(scenario, preset, 1000 + seed))
                 r = rows[-1]
@@ -177,7 +210,8 @@ def main() -> None:
                     f"horiz paper {r['paper_horiz_m']:7.2f} best {r['best_horiz_m']:6.2f} m, "
                     f"vert paper {r['paper_vert_m']:6.2f} best {r['best_vert_m']:6.2f} m; "
                     f"start h/v best {r['best_start_horiz_m']:4.2f}/{r['best_start_vert_m']:4.2f}"
-                    f" IC {r['ic_start_horiz_m']:4.2f}/{r['ic_start_vert_m']:4.2f} m; cover "
+                    f" run-in IC {r['start_ic_horiz_m']:4.2f}/{r['start_ic_vert_m']:4.2f}"
+                    f" bus IC {r['ic_start_horiz_m']:4.2f}/{r['ic_start_vert_m']:4.2f} m; cover "
                     + "/".join(
                         f"{100 * r[f'cover_{ph}_within'] / max(r[f'cover_{ph}_n'], 1):3.0f}"
                         for ph in PHASES
@@ -192,7 +226,7 @@ def main() -> None:
     def rms(key, sel):
         return float(np.sqrt(np.nanmean([r[key] ** 2 for r in sel])))
 
-    for preset in PRESETS:
+    for preset in presets:
         sel = [r for r in rows if r["imu"] == preset]
         by = {s: [r for r in sel if r["scenario"] == s] for s in SCENARIOS}
         ratio_h = max(rms("best_horiz_m", by[s]) / rms("paper_horiz_m", by[s]) for s in SCENARIOS)
@@ -201,6 +235,9 @@ def main() -> None:
         for phase in PHASES:
             n = sum(r[f"cover_{phase}_n"] for r in sel)
             cover[phase] = sum(r[f"cover_{phase}_within"] for r in sel) / n if n else float("nan")
+            nn = sum(r[f"nees_{phase}_n"] for r in sel)
+            ss = sum(r[f"nees_{phase}_sum"] for r in sel)
+            cover[f"z_{phase}"] = float(np.sqrt(ss / nn)) if nn else float("nan")
         summary.append(
             {
                 "imu": preset,
@@ -215,9 +252,14 @@ def main() -> None:
                 "ic_start_horiz_m": rms("ic_start_horiz_m", sel),
                 "best_start_vert_m": rms("best_start_vert_m", sel),
                 "ic_start_vert_m": rms("ic_start_vert_m", sel),
+                "start_ic_horiz_m": rms("start_ic_horiz_m", sel),
+                "start_ic_vert_m": rms("start_ic_vert_m", sel),
                 "cover_aircraft": cover["aircraft"],
                 "cover_exit_to_gps": cover["exit_to_gps"],
                 "cover_canopy_gps": cover["canopy_gps"],
+                "z_rms_aircraft": cover["z_aircraft"],
+                "z_rms_exit_to_gps": cover["z_exit_to_gps"],
+                "z_rms_canopy_gps": cover["z_canopy_gps"],
                 "worst_ratio_horiz": ratio_h,
                 "worst_ratio_vert": ratio_v,
             }
@@ -263,22 +305,26 @@ def main() -> None:
             True,
         )
     )
-    worse = [
-        r
-        for r in rows
-        if np.isfinite(r["ic_start_horiz_m"])
-        and np.hypot(r["best_start_horiz_m"], r["best_start_vert_m"])
-        > np.hypot(r["ic_start_horiz_m"], r["ic_start_vert_m"])
-    ]
-    targets.append(
-        target(
-            "drops whose smoothed start is worse than the initial condition alone",
-            float(len(worse)),
-            0.0,
-            "drops",
-            True,
+    for key, label in (
+        ("ic_start", "the 1553 initial condition alone"),
+        ("start_ic", "its own start (run-in blend) alone"),
+    ):
+        worse = [
+            r
+            for r in rows
+            if np.isfinite(r[f"{key}_horiz_m"])
+            and np.hypot(r["best_start_horiz_m"], r["best_start_vert_m"])
+            > np.hypot(r[f"{key}_horiz_m"], r[f"{key}_vert_m"])
+        ]
+        targets.append(
+            target(
+                f"drops whose smoothed start (3-D) is worse than {label}",
+                float(len(worse)),
+                0.0,
+                "drops",
+                True,
+            )
         )
-    )
     print()
     print_table(summary, list(summary[0].keys()))
     RESULTS.mkdir(parents=True, exist_ok=True)

@@ -78,3 +78,35 @@ def test_clinometer_needs_the_aircraft_acceleration():
     fitted_rp = np.rad2deg(np.asarray(pj.rpy_from_quat(ic.state.q_nb))[:2])
     assert np.max(np.abs(fitted_rp - true_rp)) < 0.3
     assert np.max(np.abs(last - true_rp)) > np.max(np.abs(fitted_rp - true_rp))
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_runin_blend_against_truth(seed):
+    """The run-in blend (1553 bus + re-broadcast fixes) measures the receiver's white level
+    (the simulator's modern receiver: 1.0 / 1.0 / 2.0 m) to 20 %, states a smaller antenna sigma
+    than the bus, and puts the load within 3 of its sigmas of the truth."""
+    sim = simulate_drop(
+        "cds", "tactical", seed=seed, duration="short", rate_hz=100.0, receiver="modern"
+    )
+    drop, truth = sim.drop, sim.truth
+    t = min(drop.settings.first_motion, truth["t_first_motion"]) - 1.0
+    r = cal.runin_antenna(drop, t, bus_position_sigma_m=(2.0, 2.0, 3.0))
+    assert r is not None and r.fixes > 200
+    np.testing.assert_allclose(r.white_m, [1.0, 1.0, 2.0], rtol=0.2)
+    assert np.all(r.sigma_n < np.array([2.0, 2.0, 3.0]))
+    ic = cal.aircraft_initial_state(drop, t, runin_window_s=60.0)
+    assert ic.runin is not None
+    lat, lon, h, _ = sim.pose(jnp.asarray(t))
+    o = tuple(cal.origin_of(drop))
+    r_ic = pj.geodetic_to_ned(ic.state.lat_rad, ic.state.lon_rad, ic.state.h_m, o)
+    err = np.asarray(r_ic - pj.geodetic_to_ned(lat, lon, h, o))
+    assert np.all(np.abs(err) < 3 * np.asarray(ic.position_sigma_m)), err
+    # The paper's step 1 (the default) is the bus sample alone.
+    assert cal.aircraft_initial_state(drop, t).runin is None
+
+
+def test_runin_needs_fixes_inside_the_bus_record():
+    sim = simulate_drop("cds", "tactical", seed=0, duration="short", rate_hz=100.0)
+    drop = sim.drop
+    t0 = float(drop.bus1553["t"].iloc[0])
+    assert cal.runin_antenna(drop, t0 + 1.0) is None  # a second of run-in: too few fixes

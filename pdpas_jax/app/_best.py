@@ -23,7 +23,7 @@ from .._estimation.noise import (
 )
 from .._estimation.step import DEFAULT_GATE_PROBABILITY
 from ._flight import gap_growth, seam_indices
-from ._initial import InitialConditions
+from ._initial import InitialConditions, runin_start
 from ._records import FIX_BUCKET, SHAPE_BUCKET, Solution, pad_imu, trim
 from ._sensor_model import noise_spec, sensor_prior
 from ._steps import StepLog
@@ -36,8 +36,6 @@ BEST_N_ERROR = 27
 
 
 BEST_DECIMATION = 10
-
-
 
 
 def _filter_fixes(drop: Drop, t_from: float):
@@ -96,6 +94,8 @@ class BestInputs(NamedTuple):
     errors: SensorErrors  # constant sensor errors from the stationary span
     n: int  # real IMU samples (trim outputs with [:n])
     stated: bool  # the noise model came from drop.toml
+    start: dict | None = None  # the start the filter took (summary.json diagnostics)
+    pos_floor_m: object = None  # (3,) m, NED: the receiver's correlated error (best_solution)
 
 
 def best_inputs(
@@ -106,8 +106,11 @@ def best_inputs(
     bias_sigma: tuple[np.ndarray, np.ndarray],
     events: Events,
 ) -> BestInputs:
-    """Everything the best method's compiled filter and smoother take, for one drop."""
+    """Everything the best method's compiled filter and smoother take, for one drop. The
+    start is ``ic`` with the antenna position of the whole run-in where there is one
+    (:func:`runin_start`)."""
 
+    ic = runin_start(ic)
     noise, stated = noise_spec(drop)
     lever = jnp.asarray(drop.settings.gps_lever_arm_m, jnp.float64)
     cov0 = extended_initial_covariance(
@@ -115,11 +118,54 @@ def best_inputs(
     )
     t_from = events.exit if events.exit is not None else float(np.asarray(imu.t)[0])
     fixes = _filter_fixes(drop, t_from + 0.5)
+    fixes, pos_floor = receiver_axes(fixes, ic.runin)
     const = errors._replace(
         gyro_bias=jnp.asarray(errors.gyro_bias), accel_bias=jnp.asarray(errors.accel_bias)
     )
     padded, n = pad_imu(imu)
-    return BestInputs(ic.state, cov0, padded, fixes, noise, lever, const, n, stated)
+    start = {
+        "source": ic.source,
+        "t": float(ic.state.t) + drop.epoch,
+        "lat_deg": float(np.rad2deg(ic.state.lat_rad)),
+        "lon_deg": float(np.rad2deg(ic.state.lon_rad)),
+        "h_m": float(ic.state.h_m),
+        "v_n_m_s": np.asarray(ic.state.v_n).tolist(),
+        "pos_sigma_m": list(ic.sigma["pos_m"]),
+    }
+    if ic.runin is not None:
+        r = ic.runin
+        start["runin"] = {
+            "fixes": r.fixes,
+            "span_s": r.span_s,
+            "correction_n_m": np.asarray(r.correction_n).tolist(),
+            "antenna_sigma_m": np.asarray(r.sigma_n).tolist(),
+            "receiver_white_m": np.asarray(r.white_m).tolist(),
+            "receiver_correlated_m": np.asarray(r.correlated_m).tolist(),
+        }
+    return BestInputs(
+        ic.state, cov0, padded, fixes, noise, lever, const, n, stated, start, pos_floor
+    )
+
+
+def receiver_axes(fixes, runin):
+    """The receiver's stated per-fix sigma (one number, the RMS over the axes) split over
+    n, e, d in the shape measured on the run-in (``runin``: :class:`calibration.RunInAntenna`,
+    fix minus 1553 bus), and the floor of the reported position sigma: the part of the stated
+    sigma above the white level, which is correlated over minutes and which the filter's
+    white measurement model averages away (:func:`best_solution`).
+
+    Without a run-in (no bus, a flight) the sigmas stay isotropic and the floor is the median
+    stated per-fix sigma (nothing tells its white and correlated parts apart)."""
+    t = np.asarray(fixes.t)
+    per_fix = np.asarray(fixes.pos_sigma_m)[np.isfinite(t)]
+    if runin is None:
+        floor = float(np.median(per_fix)) if per_fix.size else 0.0
+        return fixes, np.full(3, floor)
+    w2 = np.square(np.asarray(runin.white_m, np.float64))
+    shape = np.sqrt(w2 / w2.mean())
+    sig = np.asarray(fixes.pos_sigma_m, np.float64)
+    sig = (sig if sig.ndim == 2 else sig[:, None]) * shape[None, :]
+    return fixes._replace(pos_sigma_m=jnp.asarray(sig)), np.asarray(runin.correlated_m, np.float64)
 
 
 def gate_failed(fixes, rejected) -> bool:
@@ -143,9 +189,7 @@ def run_best(
     global _filter_and_smooth_jit
 
     if _filter_and_smooth_jit is None:
-        _filter_and_smooth_jit = jax.jit(
-            _filter_and_smooth, static_argnames=("gate", "decimation")
-        )
+        _filter_and_smooth_jit = jax.jit(_filter_and_smooth, static_argnames=("gate", "decimation"))
 
     inp = best_inputs(drop, imu, ic, errors, bias_sigma, events)
     args = (inp.initial, inp.cov0, inp.imu, inp.fixes, inp.noise, inp.lever, inp.errors)
@@ -175,14 +219,13 @@ def best_solution(inp: BestInputs, smooth, fix_updates, gate_lifted: bool) -> So
     fixes, errors = inp.fixes, inp.errors
     sig = np.array(smooth.sigma)
     sig_rpy = np.asarray(smooth.sigma_rpy)
-    # A receiver's position error is correlated over minutes, which the filter's white-noise
-    # measurement model cannot know: averaging many fixes does not reduce it. The absolute
-    # position can be no better than one fix, so the reported position sigma is floored, in
-    # quadrature, at the receiver's stated per-fix sigma (median after exit).
+    # A receiver's position error is partly correlated over minutes, which the filter's
+    # white-noise measurement model cannot know: averaging many fixes does not reduce that
+    # part. The reported position sigma is floored, in quadrature, at it (receiver_axes: the
+    # stated sigma's part above the white level measured on the run-in).
     t_fix = np.asarray(fixes.t)
-    per_fix = np.asarray(fixes.pos_sigma_m)[np.isfinite(t_fix)]
-    floor = float(np.median(per_fix)) if per_fix.size else 0.0
-    sig[:, 0:3] = np.hypot(sig[:, 0:3], floor)
+    floor = np.zeros(3) if inp.pos_floor_m is None else np.asarray(inp.pos_floor_m)
+    sig[:, 0:3] = np.hypot(sig[:, 0:3], floor[None, :])
     sigma = {
         "sigma_n": sig[:, 0],
         "sigma_e": sig[:, 1],
@@ -233,6 +276,8 @@ def best_solution(inp: BestInputs, smooth, fix_updates, gate_lifted: bool) -> So
         "noise_model": "drop.toml [imu] priors" if inp.stated else "default tactical-MEMS priors",
         "gate_lifted": gate_lifted,
     }
+    if inp.start is not None:
+        diagnostics["start"] = inp.start
     return Solution("best", smooth.nav, sigma, fitted, diagnostics)
 
 

@@ -13,6 +13,7 @@ import numpy as np
 
 import calibration as cal
 
+from .._core.earth import radii
 from .._core.imu import SensorErrors
 from .._core.rotation import quat_from_rpy
 from .._core.state import Imu, NavState
@@ -22,12 +23,21 @@ from ._records import _interp_table
 from ._sensor_model import noise_spec
 from ._steps import StepLog
 
+# The 1553 antenna position's 1-sigma (NED, m) the aircraft IC states (the default of
+# calibration.aircraft_initial_state), shared by the run-in blend that replaces it.
+BUS_POSITION_SIGMA_M = (2.0, 2.0, 3.0)
+RUNIN_WINDOW_S = 60.0  # s of re-broadcast fixes before t0 blended with the bus (best method)
+
 
 @dataclass
 class InitialConditions:
     state: NavState
     sigma: dict  # 1-sigma of position (m), velocity (m/s), attitude (rad), per axis
     source: str
+    # The run-in blend of the 1553 bus and the re-broadcast fixes at t0
+    # (calibration.runin_antenna), not applied to ``state``: the paper's step 1 is the bus
+    # sample alone; the best method starts from :func:`runin_start`. None without one.
+    runin: object = None
 
 
 def aircraft_initial_conditions(
@@ -56,7 +66,37 @@ def aircraft_initial_conditions(
         "att_rad": np.asarray(ic.rpy_sigma).tolist(),
     }
     state = ic.state._replace(t=jnp.float64(t0))
-    return InitialConditions(state, sigma, "1553 bus; rigging roll/pitch: " + rig)
+    runin = cal.runin_antenna(
+        drop, t_bus, window_s=RUNIN_WINDOW_S, bus_position_sigma_m=BUS_POSITION_SIGMA_M
+    )
+    return InitialConditions(state, sigma, "1553 bus; rigging roll/pitch: " + rig, runin)
+
+
+def runin_start(ic: InitialConditions) -> InitialConditions:
+    """The initial conditions with the antenna position of the whole run-in (1553 bus and the
+    re-broadcast fixes blended, :func:`calibration.runin_antenna`) in place of the one bus
+    sample: the position shifted by the blend's correction, the bus's share of the position
+    variance replaced by the blend's. Without a blend, ``ic`` unchanged."""
+    r = ic.runin
+    if r is None:
+        return ic
+    s = ic.state
+    R_M, R_N = (float(x) for x in radii(s.lat_rad))
+    h = float(s.h_m)
+    dn = np.asarray(r.correction_n, np.float64)
+    state = s._replace(
+        lat_rad=s.lat_rad + dn[0] / (R_M + h),
+        lon_rad=s.lon_rad + dn[1] / ((R_N + h) * np.cos(float(s.lat_rad))),
+        h_m=s.h_m - dn[2],
+    )
+    pos_var = (
+        np.square(ic.sigma["pos_m"])
+        - np.square(BUS_POSITION_SIGMA_M)
+        + np.square(np.asarray(r.sigma_n, np.float64))
+    )
+    sigma = dict(ic.sigma, pos_m=np.sqrt(pos_var).tolist())
+    source = f"{ic.source}; antenna from the run-in ({r.fixes} re-broadcast fixes + 1553)"
+    return InitialConditions(state, sigma, source, r)
 
 
 def gps_initial_conditions(

@@ -1,0 +1,64 @@
+"""The best method's start from the run-in and its receiver model (``app/_best.py``,
+``app/_initial.py``): the IC shifted by the blend's correction with the bus's share of the
+variance replaced, the stated per-fix sigma split over the axes in the measured shape."""
+
+import jax.numpy as jnp
+import numpy as np
+
+import calibration as cal
+import pdpas_jax as pj
+from pdpas_jax.app._best import receiver_axes
+from pdpas_jax.app._initial import BUS_POSITION_SIGMA_M, InitialConditions, runin_start
+
+
+def _runin(correction=(1.0, -2.0, 3.0), sigma=(0.6, 0.7, 1.1)):
+    return cal.RunInAntenna(
+        correction_n=np.asarray(correction),
+        sigma_n=np.asarray(sigma),
+        gps_sigma_n=np.asarray(sigma),
+        white_m=np.array([1.0, 1.0, 2.0]),
+        correlated_m=np.array([0.5, 0.5, 1.0]),
+        fixes=300,
+        span_s=60.0,
+    )
+
+
+def test_runin_start_shifts_the_position_and_replaces_the_bus_variance():
+    lat, lon, h = 0.57, -1.99, 1500.0
+    state = pj.NavState(
+        jnp.float64(10.0), jnp.array([1.0, 0, 0, 0]), jnp.zeros(3), lat, lon, jnp.float64(h)
+    )
+    pos = np.sqrt(np.square(BUS_POSITION_SIGMA_M) + 0.5**2)
+    ic = InitialConditions(state, {"pos_m": pos.tolist(), "vel_m_s": [0.1] * 3}, "bus", _runin())
+    out = runin_start(ic)
+    d = pj.geodetic_to_ned(out.state.lat_rad, out.state.lon_rad, out.state.h_m, (lat, lon, h))
+    np.testing.assert_allclose(np.asarray(d), [1.0, -2.0, 3.0], atol=1e-6)
+    np.testing.assert_allclose(out.sigma["pos_m"], np.hypot([0.6, 0.7, 1.1], 0.5), rtol=1e-12)
+    assert out.sigma["vel_m_s"] == [0.1] * 3
+    # Without a blend nothing changes.
+    bare = InitialConditions(state, ic.sigma, "bus")
+    assert runin_start(bare) is bare
+
+
+def test_receiver_axes_split_the_stated_sigma():
+    fixes = pj.pad_fixes(
+        pj.GpsFixes(
+            np.arange(4.0),
+            np.zeros(4),
+            np.zeros(4),
+            np.zeros(4),
+            np.zeros((4, 3)),
+            np.full((4, 3), 1.58),
+            np.full((4, 3), 0.05),
+        ),
+        8,
+    )
+    split, floor = receiver_axes(fixes, _runin())
+    sig = np.asarray(split.pos_sigma_m)[:4]
+    # white 1 : 1 : 2 -> the same total variance, shared 1 : 1 : 4
+    np.testing.assert_allclose(np.sqrt(np.mean(sig**2, axis=1)), 1.58, rtol=1e-12)
+    np.testing.assert_allclose(sig[0] / sig[0, 0], [1.0, 1.0, 2.0], rtol=1e-12)
+    np.testing.assert_allclose(floor, [0.5, 0.5, 1.0])
+    same, floor0 = receiver_axes(fixes, None)
+    assert same is fixes
+    np.testing.assert_allclose(floor0, 1.58)
