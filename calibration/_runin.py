@@ -69,6 +69,7 @@ def runin_antenna(
     window_s: float = 60.0,
     bus_position_sigma_m=(2.0, 2.0, 3.0),
     min_fixes: int = 20,
+    gate_sigmas: float = 5.0,
 ) -> RunInAntenna | None:
     """Blend the re-broadcast fixes of the ``window_s`` before ``t`` with the 1553 bus
     (module docstring: a line fitted to fix minus bus, read at ``t``).
@@ -79,9 +80,13 @@ def runin_antenna(
         window_s: s of run-in averaged before ``t``.
         bus_position_sigma_m: (3,) m, NED 1-sigma of the bus antenna position.
         min_fixes: fewer usable fixes give None (the bus alone is used).
+        gate_sigmas: a receiver-minus-bus offset beyond this many sigmas of the two sources'
+            stated errors (on any axis) means they disagree (a datum, a shifted receiver, a
+            wrong bus word): None, the bus alone is used, rather than a start pulled to either.
 
     Returns:
-        :class:`RunInAntenna`, or None without enough fixes inside the bus record.
+        :class:`RunInAntenna`, or None without enough fixes inside the bus record or when the
+        two sources disagree.
     """
     bus, gps = drop.bus1553, drop.gps
     if bus is None or not len(bus) or gps is None or not len(gps):
@@ -131,6 +136,8 @@ def runin_antenna(
     var_intercept = float(np.linalg.inv(X.T @ X)[0, 0])  # per unit white variance
     gps2 = white2 * var_intercept + corr2
     bus2 = np.asarray(bus_position_sigma_m, np.float64) ** 2
+    if np.any(np.abs(coef[0]) > gate_sigmas * np.sqrt(bus2 + gps2)):
+        return None
     k = bus2 / (bus2 + gps2)
     return RunInAntenna(
         correction_n=k * coef[0],

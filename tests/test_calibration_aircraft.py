@@ -5,6 +5,8 @@ attitude bias, the clinometer's bias level, the load-station wobble and the rigg
 on CDS drops (a load rigidly locked in the aircraft: the paper notes a jumper is not).
 """
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -110,3 +112,9 @@ def test_runin_needs_fixes_inside_the_bus_record():
     drop = sim.drop
     t0 = float(drop.bus1553["t"].iloc[0])
     assert cal.runin_antenna(drop, t0 + 1.0) is None  # a second of run-in: too few fixes
+    t = drop.settings.first_motion - 1.0
+    assert cal.runin_antenna(drop, t) is not None
+    # A receiver 50 m off the bus (a datum, a shifted record): the sources disagree, no blend.
+    gps = drop.gps.copy()
+    gps["lat_deg"] = gps["lat_deg"] + 50.0 / 111_000.0
+    assert cal.runin_antenna(dataclasses.replace(drop, gps=gps), t) is None
