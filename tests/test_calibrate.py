@@ -5,10 +5,11 @@ import pytest
 
 import calibration as cal
 from pdpas_jax import DropError
-from pdpas_jax.app._calibrate import (
+from pdpas_jax.app._unit import (
     UnitCalibration,
     apply_calibration,
     load_unit,
+    unit_settings,
     unit_toml,
     write_unit,
 )
@@ -70,49 +71,34 @@ def test_bad_unit_file_names_the_key(tmp_path):
         load_unit(path)
 
 
-def test_apply_calibration_corrects_scale_and_the_vertical_bias(monkeypatch):
-    """A drop whose stationary span reads f = (1 + s_z)(-g) + b_z on z: the unit's scale
-    factor takes its share of gravity out of the span's vertical bias; the horizontal bias is
-    the unit's, with the unit's spread as prior."""
+def test_apply_calibration_keeps_the_vertical_bias_and_takes_the_units_horizontal():
+    """On increments already corrected for the unit's scale factors, the span's vertical
+    bias stays the drop's own; the horizontal bias is the unit's mean turn-on bias, with the
+    unit's spread (and the mean's sigma) as its prior."""
     import jax.numpy as jnp
-    import pandas as pd
 
     import pdpas_jax as pj
 
     u = _unit()
-    g, b_z = 9.8, 0.03
-    n, dt = 2000, 0.005
-    t = np.arange(n) * dt
-    f_z = (1.0 + u.accel_scale[2]) * (-g) + b_z
-    imu = pd.DataFrame({"t": t, "dthx": 0.0, "dthy": 0.0, "dthz": 0.0,
-                        "dvx": 0.0, "dvy": 0.0, "dvz": f_z * dt})  # fmt: skip
 
-    class S:  # the settings apply_calibration reads
-        stationary = (0.0, float(t[-1]))
-        imu_kind = "increments"
+    class S:
+        stationary = (0.0, 10.0)
 
     class D:
         settings = S()
 
-        def imu_arrays(self):
-            return (
-                t,
-                imu[["dthx", "dthy", "dthz"]].to_numpy(),
-                imu[["dvx", "dvy", "dvz"]].to_numpy(),
-            )
-
-    # stationary_errors' result: the span's effective vertical bias along up = -z.
     up = np.array([0.0, 0.0, -1.0])
-    b_eff = abs(f_z) - g  # |f_mean| - g
-    base_errors = pj.SensorErrors.zeros()._replace(accel_bias=jnp.asarray(up * b_eff))
+    base_errors = pj.SensorErrors.zeros()._replace(
+        gyro_bias=jnp.asarray([1e-4, 2e-4, 3e-4]), accel_bias=jnp.asarray(up * 0.03)
+    )
     base = (base_errors, (np.full(3, 1e-5), np.full(3, 0.03)), {})
-    errors, priors = apply_calibration(D(), u, base=base)
+    errors, (sig_g, sig_a) = apply_calibration(D(), u, base, up)
     a = np.asarray(errors.accel_bias)
-    # The bias that, with the scale factor, reproduces the measurement: b_z (to rounding).
-    assert abs(a[2] - b_z) < 1e-9
+    assert a[2] == pytest.approx(-0.03)
     np.testing.assert_allclose(a[:2], u.accel_turn_on[:2])
-    np.testing.assert_allclose(np.asarray(errors.accel_scale), u.accel_scale)
-    sig_a = priors["bias_sigma"][1]
+    np.testing.assert_allclose(np.asarray(errors.gyro_bias), [1e-4, 2e-4, 3e-4])
+    assert np.all(np.asarray(errors.accel_scale) == 0.0)  # removed from the increments
     np.testing.assert_allclose(sig_a[:2], np.hypot(0.02, 0.01))
-    assert priors["settings"]["accel_vrw_m_s_rt_h"] == pytest.approx(3e-3 * 60.0)
-    assert "gyro_bias_instability_deg_h" not in priors["settings"]  # not determined
+    assert sig_a[2] == pytest.approx(0.03)
+    assert unit_settings(u)["accel_vrw_m_s_rt_h"] == pytest.approx(3e-3 * 60.0)
+    assert "gyro_bias_instability_deg_h" not in unit_settings(u)  # not determined

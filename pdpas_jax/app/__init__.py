@@ -8,11 +8,7 @@ import ``pdpas_jax``'s lower layers and ``calibration``; nothing below imports i
 from ._best import best_inputs as best_inputs
 from ._best import run_best as run_best
 from ._cache import enable_compilation_cache as enable_compilation_cache
-from ._calibrate import apply_calibration as apply_calibration
 from ._calibrate import calibrate_unit as calibrate_unit
-from ._calibrate import load_unit as load_unit
-from ._calibrate import unit_toml as unit_toml
-from ._calibrate import write_unit as write_unit
 from ._campaign import CampaignResult as CampaignResult
 from ._campaign import process_campaign as process_campaign
 from ._campaign import request_cpu_devices as request_cpu_devices
@@ -41,3 +37,9 @@ from ._realtime import replay as replay
 from ._realtime import replay_inputs as replay_inputs
 from ._refit import refit_drop as refit_drop
 from ._steps import StepLog as StepLog
+from ._unit import UnitCalibration as UnitCalibration
+from ._unit import apply_calibration as apply_calibration
+from ._unit import load_unit as load_unit
+from ._unit import unit_corrections as unit_corrections
+from ._unit import unit_toml as unit_toml
+from ._unit import write_unit as write_unit

@@ -18,63 +18,15 @@ What is estimated, and from what:
   instability the floor of the longest span whose curve turns (NaN when no span is long
   enough to show it: a few times the bias's correlation time).
 
-Misalignments are not estimated (``calibration.JointConfig`` has no misalignment columns):
-the file records them as absent and :func:`apply_calibration` leaves them at zero.
-
-Unit file format (``pdpas-unit/1``, TOML; every list is per body axis x, y, z; NaN written
-as ``nan`` means "not determined")::
-
-    schema = "pdpas-unit/1"
-    unit = "name"                      # free text
-    drops = ["cds-short-0001", ...]    # the flight runs used
-    stationary_logs = [...]            # the motionless logs used
-    created = "2025-01-01T00:00:00Z"
-
-    [gyro]
-    turn_on_bias_deg_h = [x, y, z]         # unit mean turn-on bias
-    turn_on_bias_sigma_deg_h = [...]       # 1-sigma of that mean
-    turn_on_spread_deg_h = [...]           # run-to-run 1-sigma about the mean
-    arw_deg_rt_h = [...]                   # angle random walk (Allan -1/2 line at 1 s)
-    bias_instability_deg_h = [...]         # Allan floor / 0.664
-    scale_ppm = [...]                      # (measured = (1 + scale) true + ...)
-    scale_sigma_ppm = [...]
-    misalignment_estimated = false
-
-    [accel]                                # the same keys in mg, m/s/sqrt(h), ppm
-    turn_on_bias_mg = [...]
-    turn_on_bias_sigma_mg = [...]
-    turn_on_spread_mg = [...]
-    vrw_m_s_rt_h = [...]
-    bias_instability_mg = [...]
-    scale_ppm = [...]
-    scale_sigma_ppm = [...]
-    misalignment_estimated = false
-
-    [fit]                                  # diagnostics of the joint fit
-    drops = 10
-    converged = [true, ...]
-    rms_velocity_m_s = [...]               # per drop, norm of the per-axis RMS
-    seconds = 12.3                         # the vmapped fit, warm where compiled before
-
-Applying a unit (:func:`apply_calibration`): the scale factors become ``SensorErrors`` scale
-corrections (``pdpas_jax.correct_imu`` removes them exactly); the gyro bias and the vertical
-accelerometer bias still come from the drop's own stationary span (they are run-to-run), the
-vertical one corrected for the scale factor's share of gravity that a motionless span reads as
-bias; the horizontal accelerometer bias, which no motionless span can separate from tilt, starts
-at the unit's mean turn-on bias with the unit's run-to-run spread as its prior sigma (instead of
-the generic ``max(10 x instability, 3 mg)``); without a stationary span every bias starts at the
-unit mean with the spread as its sigma. The noise densities of the unit replace drop.toml's
-``[imu]`` priors where the unit determined them.
+The unit file's format and how processing applies it: ``_unit.py``.
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import datetime
 import math
 import time
-import tomllib
 from pathlib import Path
 
 import jax
@@ -86,43 +38,13 @@ import pdpas_jax as pj
 
 from .._core.errors import DropError
 from .._estimation.allan import allan_deviation, noise_from_allan
-from ._initial import stationary_errors
 from ._prepare import prepare_drop
 from ._records import SHAPE_BUCKET, pad_imu
 from ._steps import StepLog
+from ._unit import UnitCalibration, unit_toml, write_unit
 
-SCHEMA = "pdpas-unit/1"
-G0 = 9.80665
-DEG_H = np.pi / 180.0 / 3600.0  # deg/h -> rad/s
-MG = 1e-3 * G0  # mg -> m/s^2
-RT_H = 60.0  # sqrt(h) in sqrt(s)
 FIX_BUCKET = 256
 JOINT_CONFIG = cal.JointConfig(fit_scale=True)
-
-
-@dataclasses.dataclass
-class UnitCalibration:
-    """One IMU's error model in SI units (per body axis; NaN: not determined)."""
-
-    unit: str
-    drops: list
-    stationary_logs: list
-    gyro_turn_on: np.ndarray  # (3,) rad/s
-    gyro_turn_on_sigma: np.ndarray
-    gyro_turn_on_spread: np.ndarray
-    accel_turn_on: np.ndarray  # (3,) m/s^2
-    accel_turn_on_sigma: np.ndarray
-    accel_turn_on_spread: np.ndarray
-    gyro_white: np.ndarray  # (3,) rad/sqrt(s)
-    gyro_bias_instability: np.ndarray  # (3,) rad/s
-    accel_white: np.ndarray  # (3,) m/s/sqrt(s)
-    accel_bias_instability: np.ndarray  # (3,) m/s^2
-    gyro_scale: np.ndarray  # (3,)
-    gyro_scale_sigma: np.ndarray
-    accel_scale: np.ndarray  # (3,)
-    accel_scale_sigma: np.ndarray
-    fit: dict = dataclasses.field(default_factory=dict)
-    created: str = ""
 
 
 # ------------------------------------------------------------------ motionless spans
@@ -309,190 +231,6 @@ def calibrate_unit(
         fit=fit_info,
         created=datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
     )
-
-
-# ------------------------------------------------------------------ the unit file
-
-# (toml table, key, attribute, factor from SI to the file's unit)
-_FIELDS = [
-    ("gyro", "turn_on_bias_deg_h", "gyro_turn_on", 1 / DEG_H),
-    ("gyro", "turn_on_bias_sigma_deg_h", "gyro_turn_on_sigma", 1 / DEG_H),
-    ("gyro", "turn_on_spread_deg_h", "gyro_turn_on_spread", 1 / DEG_H),
-    ("gyro", "arw_deg_rt_h", "gyro_white", 180.0 / np.pi * RT_H),
-    ("gyro", "bias_instability_deg_h", "gyro_bias_instability", 1 / DEG_H),
-    ("gyro", "scale_ppm", "gyro_scale", 1e6),
-    ("gyro", "scale_sigma_ppm", "gyro_scale_sigma", 1e6),
-    ("accel", "turn_on_bias_mg", "accel_turn_on", 1 / MG),
-    ("accel", "turn_on_bias_sigma_mg", "accel_turn_on_sigma", 1 / MG),
-    ("accel", "turn_on_spread_mg", "accel_turn_on_spread", 1 / MG),
-    ("accel", "vrw_m_s_rt_h", "accel_white", RT_H),
-    ("accel", "bias_instability_mg", "accel_bias_instability", 1 / MG),
-    ("accel", "scale_ppm", "accel_scale", 1e6),
-    ("accel", "scale_sigma_ppm", "accel_scale_sigma", 1e6),
-]
-
-
-def _toml_value(x) -> str:
-    if isinstance(x, bool):
-        return "true" if x else "false"
-    if isinstance(x, (int, np.integer)):
-        return str(int(x))
-    if isinstance(x, (float, np.floating)):
-        x = float(x)
-        return (
-            "nan" if math.isnan(x) else ("inf" if x > 0 else "-inf") if math.isinf(x) else repr(x)
-        )
-    if isinstance(x, str):
-        return '"' + x.replace("\\", "\\\\").replace('"', '\\"') + '"'
-    if isinstance(x, (list, tuple, np.ndarray)):
-        return "[" + ", ".join(_toml_value(v) for v in list(x)) + "]"
-    raise TypeError(f"cannot write {type(x).__name__} to TOML")
-
-
-def unit_toml(unit: UnitCalibration) -> str:
-    """The unit file's text (format in the module docstring)."""
-    lines = [
-        f"schema = {_toml_value(SCHEMA)}",
-        f"unit = {_toml_value(unit.unit)}",
-        f"drops = {_toml_value(unit.drops)}",
-        f"stationary_logs = {_toml_value(unit.stationary_logs)}",
-        f"created = {_toml_value(unit.created)}",
-    ]
-    for table in ("gyro", "accel"):
-        lines += ["", f"[{table}]"]
-        for tab, key, attr, k in _FIELDS:
-            if tab == table:
-                lines.append(f"{key} = {_toml_value(np.asarray(getattr(unit, attr)) * k)}")
-        lines.append("misalignment_estimated = false")
-    lines += ["", "[fit]"]
-    for key, v in unit.fit.items():
-        lines.append(f"{key} = {_toml_value(v)}")
-    return "\n".join(lines) + "\n"
-
-
-def write_unit(unit: UnitCalibration, path, overwrite: bool = False) -> Path:
-    path = Path(path)
-    if path.exists() and not overwrite:
-        raise FileExistsError(f"{path} exists (use --overwrite)")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(unit_toml(unit), encoding="utf-8")
-    tmp.replace(path)
-    return path
-
-
-def load_unit(path) -> UnitCalibration:
-    """Read a ``pdpas-unit/1`` file.
-
-    Raises:
-        DropError: naming the file and key of a missing or malformed entry.
-    """
-    path = Path(path)
-    name = path.name
-    try:
-        doc = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise DropError("unit calibration file not found", file=str(path)) from None
-    except tomllib.TOMLDecodeError as e:
-        raise DropError(f"not valid TOML: {e}", file=name) from None
-    if doc.get("schema") != SCHEMA:
-        raise DropError(f"expected schema {SCHEMA!r}, got {doc.get('schema')!r}", file=name,
-                        column="schema")  # fmt: skip
-    kw = {}
-    for tab, key, attr, k in _FIELDS:
-        v = doc.get(tab, {}).get(key)
-        try:
-            arr = np.asarray(v, np.float64)
-            if arr.shape != (3,):
-                raise ValueError
-        except (TypeError, ValueError):
-            raise DropError(f"expected 3 numbers (x, y, z), got {v!r}", file=name,
-                            column=f"{tab}.{key}") from None  # fmt: skip
-        kw[attr] = arr / k
-    return UnitCalibration(
-        unit=str(doc.get("unit", "")),
-        drops=list(doc.get("drops", [])),
-        stationary_logs=list(doc.get("stationary_logs", [])),
-        fit=dict(doc.get("fit", {})),
-        created=str(doc.get("created", "")),
-        **kw,
-    )
-
-
-# ------------------------------------------------------------------ applying a unit
-
-
-def apply_calibration(drop: pj.Drop, unit: UnitCalibration, base=None):
-    """The sensor-error corrections and priors a unit gives one of its drops.
-
-    Args:
-        drop: a loaded drop of this unit.
-        unit: from :func:`load_unit` / :func:`calibrate_unit`.
-        base: ``(errors, bias_sigma, info)`` of :func:`~pdpas_jax.app._pipeline.stationary_errors`
-            for this drop (computed here when ``None``).
-
-    Returns:
-        ``(errors, priors)``: ``errors`` a ``pdpas_jax.SensorErrors`` (constant biases (3,),
-        the unit's scale factors, zero misalignment) for ``correct_imu`` and the methods;
-        ``priors`` a dict with ``bias_sigma`` ``(gyro (3,) rad/s, accel (3,) m/s^2)`` (the
-        filter's initial bias sigmas, replacing :func:`stationary_errors`'s) and ``settings``,
-        the ``DropSettings`` fields to replace (the unit's noise densities and instabilities,
-        mean over axes, datasheet units) where the unit determined them.
-    """
-    if base is None:
-        imu = cal.imu_from_drop(drop)
-        base = stationary_errors(drop, imu, StepLog(None))
-    errors0, (sig_g0, sig_a0), _ = base
-    gs = np.nan_to_num(np.asarray(unit.gyro_scale, np.float64))
-    as_ = np.nan_to_num(np.asarray(unit.accel_scale, np.float64))
-    spread_g = np.hypot(
-        np.nan_to_num(unit.gyro_turn_on_spread), np.nan_to_num(unit.gyro_turn_on_sigma)
-    )
-    spread_a = np.hypot(
-        np.nan_to_num(unit.accel_turn_on_spread), np.nan_to_num(unit.accel_turn_on_sigma)
-    )
-    turn_on_a = np.nan_to_num(np.asarray(unit.accel_turn_on, np.float64))
-    turn_on_g = np.nan_to_num(np.asarray(unit.gyro_turn_on, np.float64))
-    span = drop.settings.stationary
-    if span is not None:
-        imu = cal.imu_from_drop(drop, span[0], span[1])
-        dt = np.diff(np.asarray(imu.t))
-        f_mean = np.asarray(imu.dv_b)[1:].sum(0) / dt.sum()
-        up = f_mean / np.linalg.norm(f_mean)
-        g_bias = np.asarray(errors0.gyro_bias, np.float64)
-        # The span reads the scale factor's share of gravity as vertical bias:
-        # |f| = (1 + s_u) g + u.b with g = |f| - u.b0 (b0: the span's effective bias).
-        b_eff = float(up @ np.asarray(errors0.accel_bias))
-        gravity = float(np.linalg.norm(f_mean)) - b_eff
-        b_vert = b_eff - gravity * float(up @ (as_ * up))
-        horiz = turn_on_a - up * float(up @ turn_on_a)
-        a_bias = b_vert * up + horiz
-        w_up = np.abs(up)
-        sig_a = w_up * np.asarray(sig_a0) + (1.0 - w_up) * np.where(
-            spread_a > 0, spread_a, np.asarray(sig_a0)
-        )
-        sig_g = np.asarray(sig_g0)
-    else:
-        g_bias, a_bias = turn_on_g, turn_on_a
-        sig_g = np.where(spread_g > 0, spread_g, np.asarray(sig_g0))
-        sig_a = np.where(spread_a > 0, spread_a, np.asarray(sig_a0))
-    errors = pj.SensorErrors.zeros()._replace(
-        gyro_bias=jnp.asarray(g_bias),
-        accel_bias=jnp.asarray(a_bias),
-        gyro_scale=jnp.asarray(gs),
-        accel_scale=jnp.asarray(as_),
-    )
-    settings = {}
-    for field, value, k in (
-        ("gyro_arw_deg_rt_h", unit.gyro_white, 180.0 / np.pi * RT_H),
-        ("gyro_bias_instability_deg_h", unit.gyro_bias_instability, 1 / DEG_H),
-        ("accel_vrw_m_s_rt_h", unit.accel_white, RT_H),
-        ("accel_bias_instability_mg", unit.accel_bias_instability, 1 / MG),
-    ):
-        v = np.asarray(value, np.float64)
-        if np.all(np.isfinite(v)):
-            settings[field] = float(np.mean(v) * k)
-    return errors, {"bias_sigma": (sig_g, sig_a), "settings": settings}
 
 
 # ------------------------------------------------------------------ command

@@ -59,6 +59,7 @@ from ._progress import Progress
 from ._range import check_target
 from ._records import FIX_BUCKET, SHAPE_BUCKET, CampaignResult, pad_imu
 from ._steps import StepLog
+from ._unit import as_unit, with_unit_noise
 
 MAX_BATCH = 32  # drops per compiled call (memory: ~120 MB per 10-minute 200 Hz drop in all)
 
@@ -257,6 +258,7 @@ def process_campaign(
     repair: bool = False,
     progress: Callable[[str], None] | None = print,
     names: OutputNames | None = None,
+    calibration=None,
 ) -> CampaignResult:
     """Process many drops with the best method, the filter and smoother batched.
 
@@ -273,12 +275,16 @@ def process_campaign(
             and a drop folder is refused before loading when its estimated memory exceeds
             what is available (`pdpas_jax.app._memory.check_memory`). Without it, drops are
             keyed by their names and two drops with one name are an error.
+        calibration: the drops' IMU unit (a ``UnitCalibration`` or the path of its unit
+            file; ``pdpas campaign --calibration``), applied to every drop as by
+            :func:`~pdpas_jax.app._pipeline.process_drop`.
 
     Returns:
         :class:`CampaignResult` keyed by drop name (folder name for failures before loading).
     """
 
     say = progress or (lambda _: None)
+    unit = as_unit(calibration)
     tick_out = _stderr if progress else None
     timings: dict[str, float] = {}
     failures: dict[str, str] = {}
@@ -302,7 +308,9 @@ def process_campaign(
                 raise DropError(f"two drops in the campaign are named {label!r}")
             seen.add(label)
             log = StepLog(None)
-            prep = prepare_drop(drop, log)
+            if unit is not None:
+                drop = with_unit_noise(drop, unit)
+            prep = prepare_drop(drop, log, calibration=unit)
             inp = best_inputs(drop, prep.imu, prep.ic, prep.errors, prep.bias_sigma, prep.events)
             prepared[label] = (drop, prep, inp, log)
         except (DropError, ValueError, FileNotFoundError, OSError) as e:
@@ -410,6 +418,7 @@ def campaign_command(args) -> int:
     print(f"pdpas campaign: {len(folders)} drop folder(s) on {len(jax.devices())} device(s)")
     tables, failures, timings, n_ok = [], {}, {}, 0
     names = OutputNames(say=_stderr)
+    unit = as_unit(getattr(args, "calibration", None))  # a bad unit file fails before any drop
     with OutputSet(out, "campaign", say=_stderr) as outs:
         for i in range(0, len(folders), size):
             part = folders[i : i + size]
@@ -417,7 +426,8 @@ def campaign_command(args) -> int:
                 print(f"drops {i + 1}-{i + len(part)} of {len(folders)}")
             _check_batch_memory(part, size)
             result = process_campaign(
-                part, batch_size=size, repair=args.repair, progress=print, names=names
+                part, batch_size=size, repair=args.repair, progress=print, names=names,
+                calibration=unit,
             )
             bar = _Progress(len(result.results), "drop outputs written", _stderr)
             t1 = time.perf_counter()

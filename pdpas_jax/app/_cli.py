@@ -173,6 +173,10 @@ _CRS_HELP = (
     "projected CRS of the easting_m/northing_m columns of the trajectory and the impact point "
     "(default: the UTM zone of the drop's origin)"
 )
+_CAL_HELP = (
+    "the IMU unit's pdpas calibrate file: its scale factors and misalignments are removed, "
+    "its turn-on bias and noise become the priors"
+)
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -250,6 +254,7 @@ def _parser() -> argparse.ArgumentParser:
     proc.add_argument("--compare", action="store_true", help="run both methods, report both")
     proc.add_argument("--repair", action="store_true", help="repair recoverable input problems")
     proc.add_argument("--crs", default=None, metavar="EPSG:NNNN", help=_CRS_HELP)
+    proc.add_argument("--calibration", default=None, metavar="UNIT.toml", help=_CAL_HELP)
     proc.set_defaults(func=_cmd_process)
 
     rep = sub.add_parser("replay", help="feed a recorded drop through the real-time estimator")
@@ -274,6 +279,7 @@ def _parser() -> argparse.ArgumentParser:
     )
     camp.add_argument("--repair", action="store_true", help="repair recoverable input problems")
     camp.add_argument("--crs", default=None, metavar="EPSG:NNNN", help=_CRS_HELP)
+    camp.add_argument("--calibration", default=None, metavar="UNIT.toml", help=_CAL_HELP)
     camp.set_defaults(func=_cmd_campaign)
 
     ref = sub.add_parser(

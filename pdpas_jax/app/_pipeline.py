@@ -61,6 +61,7 @@ from ._records import ProcessResult, Solution
 from ._report import write_report
 from ._sensor_model import noise_spec
 from ._steps import StepLog
+from ._unit import as_unit, with_unit_noise
 
 
 def trajectory_frame(sol: Solution, drop: Drop) -> pd.DataFrame:
@@ -110,21 +111,27 @@ def process_drop(
     log: StepLog | None = None,
     *,
     yaw0_rad: float = 0.0,
+    calibration=None,
 ) -> ProcessResult:
     """Run the processing chain on a loaded drop (see the module docstring).
 
     IMU gaps left in the record (``load_drop(..., allow_gaps=True)``, a logger's dropouts) are
     bridged first (:func:`pdpas_jax._data.gaps.bridge_gaps`: up to 10 s, longer ones raise
     DropError); a flight's noise model is filled from its record (:func:`_flight.flight_noise`).
-    ``yaw0_rad``: a flight's first heading hypothesis (the result must not depend on it)."""
+    ``yaw0_rad``: a flight's first heading hypothesis (the result must not depend on it).
+    ``calibration``: the drop's IMU unit, a ``UnitCalibration`` or the path of its
+    ``pdpas-unit/1`` file (``pdpas process --calibration``; what it changes: ``_unit``)."""
     log = log or StepLog(progress)
+    unit = as_unit(calibration)
+    if unit is not None:
+        drop = with_unit_noise(drop, unit)
     drop, gaps = bridge_gaps(drop)
     noise_info = None
     if drop.settings.kind == "flight":
         drop, noise_info = log.run(
             "noise model from the record", flight_noise, drop, imu_from_drop(drop)
         )
-    prep = prepare_drop(drop, log, yaw0_rad=yaw0_rad)
+    prep = prepare_drop(drop, log, yaw0_rad=yaw0_rad, calibration=unit)
     if gaps or noise_info is not None:
         flight = dict(prep.flight or {})
         if noise_info is not None:
@@ -304,7 +311,8 @@ def process_command(args: argparse.Namespace) -> int:
         drop = load_drop(args.drop, repair=args.repair)
     check_target(drop)  # a bad [target] fails here, before the processing
     methods = ("paper", "best") if args.compare else (args.method,)
-    result = process_drop(drop, methods, log=log)
+    calibration = getattr(args, "calibration", None)
+    result = process_drop(drop, methods, log=log, calibration=calibration)
     primary = args.method if not args.compare else "best"
     out = Path(args.out)
     # All or nothing: every file is written into a staging folder inside OUT and moved into

@@ -10,7 +10,7 @@ import numpy as np
 
 import calibration as cal
 
-from .._core.imu import SensorErrors
+from .._core.imu import SensorErrors, correct_imu
 from .._core.state import Imu
 from .._data.drop import Drop
 from .._data.fixes import imu_from_drop
@@ -30,6 +30,7 @@ from ._initial import (
 )
 from ._records import PRE_ROLL_S, slice_imu
 from ._steps import StepLog
+from ._unit import UnitCalibration, apply_calibration, span_up, unit_corrections
 
 
 class Prepared(NamedTuple):
@@ -46,15 +47,35 @@ class Prepared(NamedTuple):
     flight: dict | None = None  # a flight's alignment and noise model (summary.json)
 
 
-def prepare_drop(drop: Drop, log: StepLog, *, yaw0_rad: float = 0.0) -> Prepared:
+def calibrated_imu(imu: Imu, calibration: UnitCalibration | None, log: StepLog) -> Imu:
+    """``imu`` with a unit's scale factors and misalignments removed (``_unit``, step 1)."""
+    if calibration is None:
+        return imu
+    return log.run("unit calibration: scale factors and misalignments removed", correct_imu,
+                   imu, unit_corrections(calibration))  # fmt: skip
+
+
+def prepare_drop(
+    drop: Drop,
+    log: StepLog,
+    *,
+    yaw0_rad: float = 0.0,
+    calibration: UnitCalibration | None = None,
+) -> Prepared:
     """Steps 2-5 of the chain: IMU increments, events, stationary biases, initial conditions.
 
     A flight (``kind = "flight"``) goes through :func:`prepare_flight` instead (``yaw0_rad``:
-    the first yaw hypothesis of its heading bank; a drop ignores it)."""
+    the first yaw hypothesis of its heading bank; a drop ignores it). ``calibration``: the
+    drop's IMU unit (``pdpas process --calibration``; ``_unit`` steps 1-3: increments
+    corrected, biases and bias priors, the best method's sensor priors); its noise figures
+    (step 4) are the caller's to put in the settings first (``_unit.with_unit_noise``, as
+    ``process_drop`` and ``process_campaign`` do)."""
     s = drop.settings
     if s.kind == "flight":
-        return prepare_flight(drop, log, yaw0_rad=yaw0_rad)
+        prep = prepare_flight(drop, log, yaw0_rad=yaw0_rad, calibration=calibration)
+        return _with_unit_note(prep, calibration)
     imu_all = log.run("IMU as increments", imu_from_drop, drop)
+    imu_all = calibrated_imu(imu_all, calibration, log)
     t_all = np.asarray(imu_all.t)
     events = log.run(
         "detect exit, opening, impact, GPS acquisition",
@@ -69,7 +90,26 @@ def prepare_drop(drop: Drop, log: StepLog, *, yaw0_rad: float = 0.0) -> Prepared
     t_start = max(float(t_all[0]), s.first_motion - PRE_ROLL_S)
     imu = slice_imu(imu_all, t_start)
     start = start_state(drop, imu_all, float(np.asarray(imu.t)[0]), log)
-    return Prepared(events, start.errors, start.bias_sigma, start.stationary, imu, start.ic)
+    prep = Prepared(events, start.errors, start.bias_sigma, start.stationary, imu, start.ic)
+    if calibration is not None:
+        base = (start.errors, start.bias_sigma, start.stationary)
+        errors, bias_sigma = apply_calibration(drop, calibration, base,
+                                               span_up(imu_all, s.stationary))  # fmt: skip
+        prep = prep._replace(errors=errors, bias_sigma=bias_sigma)
+    return _with_unit_note(prep, calibration)
+
+
+def _with_unit_note(prep: Prepared, calibration) -> Prepared:
+    """A note of the unit in the summary's stationary section."""
+    if calibration is None:
+        return prep
+    stationary = dict(prep.stationary or {})
+    stationary["unit_calibration"] = {
+        "unit": calibration.unit,
+        "drops": list(calibration.drops),
+        "misalignment_estimated": calibration.gyro_misalign is not None,
+    }
+    return prep._replace(stationary=stationary)
 
 
 class StartState(NamedTuple):
@@ -120,13 +160,18 @@ def flight_events(drop: Drop, t_imu: np.ndarray) -> Events:
     )
 
 
-def prepare_flight(drop: Drop, log: StepLog, *, yaw0_rad: float = 0.0) -> Prepared:
+def prepare_flight(
+    drop: Drop, log: StepLog, *, yaw0_rad: float = 0.0, calibration=None
+) -> Prepared:
     """:func:`prepare_drop` for a flight: no aircraft phase and no drop events; the solution
     from ``first_motion`` (the first IMU sample unless stated); the initial condition from GPS
     and the heading found in flight (:func:`_flight.heading_start`); biases from a motionless
-    span at the start (:func:`_flight.flight_biases`)."""
+    span at the start (:func:`_flight.flight_biases`). ``calibration``: a unit whose scale
+    factors and misalignments are removed from the increments first (its biases are not used:
+    a flight's come from its own record)."""
     s = drop.settings
     imu_all = log.run("IMU as increments", imu_from_drop, drop)
+    imu_all = calibrated_imu(imu_all, calibration, log)
     imu = slice_imu(imu_all, float(s.first_motion))
     t = np.asarray(imu.t)
     events = flight_events(drop, t)
