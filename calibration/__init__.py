@@ -13,8 +13,8 @@ drops of the same shape:
   every 5 s across the GPS-covered spans, forward runs, backward run to first motion);
 * the joint fit: :func:`joint_problem` and :func:`fit_joint` (initial conditions, cubic
   B-spline biases on all six channels with a smoothness prior from the IMU specification,
-  optional scale factors, the GPS lever arm, the antenna-to-load-station offset, a GPS position
-  offset), :func:`fit_joint_batch`;
+  optional scale factors and misalignments, the GPS lever arm, the antenna-to-load-station
+  offset, a GPS position offset), :func:`fit_joint_batch`;
 * building blocks: :func:`levenberg_marquardt`, :func:`gauss_newton_uncertainty`, the spline basis.
 
 Conventions are ``pdpas_jax``'s (FRD body, NED, scalar-first ``q_nb``, Euler 3-2-1 ``rpy``,
@@ -50,6 +50,7 @@ from ._euler import fit_euler_ic as fit_euler_ic
 from ._euler import fit_euler_ic_batch as fit_euler_ic_batch
 from ._euler import solve_euler_ic as solve_euler_ic
 from ._euler import stack_problems as stack_problems
+from ._joint import OFF_DIAGONAL as OFF_DIAGONAL
 from ._joint import JointConfig as JointConfig
 from ._joint import JointFit as JointFit
 from ._joint import JointParams as JointParams
@@ -60,6 +61,7 @@ from ._joint import PriorSpec as PriorSpec
 from ._joint import fit_joint as fit_joint
 from ._joint import fit_joint_batch as fit_joint_batch
 from ._joint import joint_problem as joint_problem
+from ._joint import misalign_matrix as misalign_matrix
 from ._joint import solve_joint as solve_joint
 from ._lbfgs import LbfgsConfig as LbfgsConfig
 from ._lbfgs import fit_joint_lbfgs as fit_joint_lbfgs

@@ -5,7 +5,7 @@ strapdown costs one tangent pass per parameter. Its curvature is instead taken f
 INS error equations (the psi-angle model; Groves 2013, section 14.2; Titterton and Weston 2004,
 chapter 12), evaluated along the current trajectory::
 
-    eps(t)   = E0 d(rpy0) - int C_nb (d b_g + diag(omega_b) d s_g) dt        attitude error, NED
+    eps(t)   = E0 d(rpy0) - int C_nb (d b_g + diag(omega_b) d s_g + dM_g omega_b) dt   attitude
     dv(t)    = d v0 + int (eps x f_n - C_nb (d b_a + diag(f_b) d s_a)) dt     velocity error
     dp(t)    = A d(anchor) + int dv dt                                        position error
     d v_ant  = dv + C_nb [omega_eb_b x] d l_b - (C_nb (omega_eb_b x l_b)) x eps
@@ -28,11 +28,16 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax import Array
 
 import pdpas_jax as pj
 
 from ._spline import dense, spline_basis
+
+# Misalignment entries (row i, column j), the order of ``_joint.OFF_DIAGONAL``.
+_MIS_ROWS = np.array([0, 0, 1, 1, 2, 2])
+_MIS_COLS = np.array([1, 2, 0, 2, 0, 1])
 
 
 class Columns(NamedTuple):
@@ -47,6 +52,8 @@ class Columns(NamedTuple):
     accel_coef: int
     gyro_scale: int | None
     accel_scale: int | None
+    gyro_misalign: int | None
+    accel_misalign: int | None
     n_coef: int
     size: int
 
@@ -135,6 +142,15 @@ def model_jacobian(
     d_va = _place(spline_cols(SC), cols.accel_coef, P)
     if cols.accel_scale is not None:
         d_va = d_va + _place(-SA, cols.accel_scale, P)
+    if cols.gyro_misalign is not None:
+        # M[i, j] reads true axis j into sensor axis i: the rate error -M w moves column i of
+        # C_nb by the increment on axis j (the scale factor is the i == j case).
+        def off(x):  # (n, 3) increments -> (Nc, 3, 6) sums of C[:, i] x_j
+            full = chunks(C_step[:, :, :, None] * x[:, None, None, :])  # (Nc, 3, 3, 3)
+            return full[:, :, _MIS_ROWS, _MIS_COLS]
+
+        d_eps = d_eps + _place(-off(dth), cols.gyro_misalign, P)
+        d_va = d_va + _place(-off(dv), cols.accel_misalign, P)
 
     eps0 = _place(rpy_to_eps(rpy0), cols.rpy, P)
     eps = eps0 + jnp.concatenate([jnp.zeros((1, 3, P)), jnp.cumsum(d_eps, 0)])  # (Nc+1, 3, P)
@@ -166,6 +182,9 @@ def model_jacobian(
     dv_ant = dv_ant + _place(lever_gyro, cols.gyro_coef, P)
     if cols.gyro_scale is not None:
         dv_ant = dv_ant + _place(C_lx * pred.omega_eb_b[:, None, :], cols.gyro_scale, P)
+    if cols.gyro_misalign is not None:
+        lever_mis = C_lx[:, :, _MIS_ROWS] * pred.omega_eb_b[:, None, _MIS_COLS]
+        dv_ant = dv_ant + _place(lever_mis, cols.gyro_misalign, P)
     rows = [-(fixes.weight[:, None] / fixes.sigma_v)[..., None] * dv_ant]
     if use_position:
         lever_n = jnp.einsum("mij,j->mi", pred.C_nb, lever_arm_b)

@@ -16,6 +16,8 @@ Parameters (blocks of one vector; a static :class:`JointConfig` chooses which ar
     gyro (K, 3)     cubic B-spline coefficients of the gyro bias, rad/s (``_spline``)
     accel (K, 3)    ... of the accelerometer bias, m/s^2
     gyro_scale (3), accel_scale (3)   optional scale-factor errors
+    gyro_misalign (6), accel_misalign (6)   optional misalignments: the off-diagonal entries
+                    of ``SensorErrors``' (3, 3) matrix in the order :data:`OFF_DIAGONAL`
 
 The cost is the stacked, whitened residual ``[v_gps - v_ant ; r_gps - r_ant ; priors]``: GPS
 velocity and position residuals over their sigmas (``_gps``), prior residuals of the initial
@@ -63,6 +65,7 @@ class JointConfig(NamedTuple):
     fit_lever_arm: bool = True
     fit_anchor: bool = True
     fit_scale: bool = False
+    fit_misalignment: bool = False  # the 6 off-diagonal entries of each triad's matrix
     use_position: bool = True
     fit_position_bias: bool = True  # with use_position: a constant GPS-minus-INS position offset
     chunk: int = 20  # IMU steps per chunk of the curvature model
@@ -96,6 +99,20 @@ class JointPriors(NamedTuple):
     accel_step_sigma: Array  # (3,) m/s^2 between consecutive knots
     gyro_scale_sigma: Array  # (3,)
     accel_scale_sigma: Array  # (3,)
+    gyro_misalign_sigma: Array  # (6,) rad, OFF_DIAGONAL order
+    accel_misalign_sigma: Array  # (6,) rad
+
+
+#: The (row, column) of each fitted misalignment entry: ``M[i, j]`` is the share of true axis
+#: ``j`` read by sensor axis ``i`` (``measured = (I + diag(scale) + M) true + bias``).
+OFF_DIAGONAL = ((0, 1), (0, 2), (1, 0), (1, 2), (2, 0), (2, 1))
+_ROWS = np.array([i for i, _ in OFF_DIAGONAL])
+_COLS = np.array([j for _, j in OFF_DIAGONAL])
+
+
+def misalign_matrix(m6: Array) -> Array:
+    """(6,) off-diagonal entries (:data:`OFF_DIAGONAL`) -> (3, 3) matrix, zero diagonal."""
+    return jnp.zeros((3, 3), m6.dtype).at[_ROWS, _COLS].set(m6)
 
 
 class PositionAnchor(NamedTuple):
@@ -132,6 +149,8 @@ class JointParams(NamedTuple):
     accel_coef: Array  # (K, 3) m/s^2
     gyro_scale: Array  # (3,)
     accel_scale: Array  # (3,)
+    gyro_misalign: Array | None = None  # (6,) rad, OFF_DIAGONAL order (None: zeros)
+    accel_misalign: Array | None = None  # (6,) rad
 
 
 class JointFit(NamedTuple):
@@ -167,6 +186,8 @@ def columns(config: JointConfig, n_coef: int) -> Columns:
         ("accel_coef", 3 * n_coef, True),
         ("gyro_scale", 3, config.fit_scale),
         ("accel_scale", 3, config.fit_scale),
+        ("gyro_misalign", 6, config.fit_misalignment),
+        ("accel_misalign", 6, config.fit_misalignment),
     ):
         out[name] = pos if on else None
         pos += size if on else 0
@@ -191,6 +212,8 @@ def unpack(x: Array, problem: JointProblem, cols: Columns) -> JointParams:
         x[cols.accel_coef : cols.accel_coef + 3 * K].reshape(K, 3),
         _block(x, cols.gyro_scale, 3, z3),
         _block(x, cols.accel_scale, 3, z3),
+        _block(x, cols.gyro_misalign, 6, jnp.zeros(6, x.dtype)),
+        _block(x, cols.accel_misalign, 6, jnp.zeros(6, x.dtype)),
     )
 
 
@@ -206,6 +229,12 @@ def pack(p: JointParams, cols: Columns) -> Array:
     parts += [p.gyro_coef.reshape(-1), p.accel_coef.reshape(-1)]
     if cols.gyro_scale is not None:
         parts += [p.gyro_scale, p.accel_scale]
+    if cols.gyro_misalign is not None:
+        z6 = jnp.zeros(6)
+        parts += [
+            z6 if p.gyro_misalign is None else p.gyro_misalign,
+            z6 if p.accel_misalign is None else p.accel_misalign,
+        ]
     return jnp.concatenate(parts)
 
 
@@ -216,6 +245,8 @@ def sensor_errors(p: JointParams, problem: JointProblem) -> pj.SensorErrors:
         accel_bias=evaluate(p.accel_coef, problem.basis),
         gyro_scale=p.gyro_scale,
         accel_scale=p.accel_scale,
+        gyro_misalign=misalign_matrix(p.gyro_misalign),
+        accel_misalign=misalign_matrix(p.accel_misalign),
     )
 
 
@@ -253,6 +284,11 @@ def _prior_residuals(p: JointParams, problem: JointProblem, cols: Columns) -> Ar
             _scaled(p.gyro_scale, pr.gyro_scale_sigma),
             _scaled(p.accel_scale, pr.accel_scale_sigma),
         ]
+    if cols.gyro_misalign is not None:
+        parts += [
+            _scaled(p.gyro_misalign, pr.gyro_misalign_sigma),
+            _scaled(p.accel_misalign, pr.accel_misalign_sigma),
+        ]
     return jnp.concatenate(parts)
 
 
@@ -271,6 +307,8 @@ def _prior_sigma_vector(problem: JointProblem, cols: Columns) -> Array:
     parts += [level_g, level_a]
     if cols.gyro_scale is not None:
         parts += [pr.gyro_scale_sigma, pr.accel_scale_sigma]
+    if cols.gyro_misalign is not None:
+        parts += [pr.gyro_misalign_sigma, pr.accel_misalign_sigma]
     return jnp.concatenate(parts)
 
 
@@ -314,6 +352,8 @@ def solve_joint(problem: JointProblem, config: JointConfig = DEFAULT_JOINT) -> J
             problem.coef0[:, 3:],
             jnp.zeros(3),
             jnp.zeros(3),
+            jnp.zeros(6),
+            jnp.zeros(6),
         ),
         cols,
     )
@@ -380,6 +420,8 @@ def solve_joint(problem: JointProblem, config: JointConfig = DEFAULT_JOINT) -> J
         sig.accel_coef,
         zero.gyro_scale if cols.gyro_scale is None else sig.gyro_scale,
         zero.accel_scale if cols.accel_scale is None else sig.accel_scale,
+        zero.gyro_misalign if cols.gyro_misalign is None else sig.gyro_misalign,
+        zero.accel_misalign if cols.accel_misalign is None else sig.accel_misalign,
     )
     f = problem.fixes
     res_v = f.weight[:, None] * (f.v_n - aux.pred.v_n)
@@ -456,6 +498,8 @@ class PriorSpec:
     accel_level_sigma: tuple = (np.inf, np.inf, np.inf)
     gyro_scale_sigma: float = 0.01
     accel_scale_sigma: float = 0.01
+    gyro_misalign_sigma_rad: float = 0.01
+    accel_misalign_sigma_rad: float = 0.01
 
     @classmethod
     def from_settings(cls, settings: pj.DropSettings, **overrides) -> "PriorSpec":
@@ -567,6 +611,8 @@ def joint_problem(
         f64(a_step),
         jnp.full(3, float(priors.gyro_scale_sigma)),
         jnp.full(3, float(priors.accel_scale_sigma)),
+        jnp.full(6, float(priors.gyro_misalign_sigma_rad)),
+        jnp.full(6, float(priors.accel_misalign_sigma_rad)),
     )
     return JointProblem(
         imu,

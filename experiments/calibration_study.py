@@ -1,25 +1,25 @@
 """Calibration study: calibrate one IMU unit on some of its drops, process its other drops.
 
-A unit is simulated as drops that share the unit's scale factors, misalignments and mean
-turn-on bias: each drop is simulated with its own seed, then its sensor errors are replaced
-(the recorded increments are corrected by the drop's own deterministic errors, exactly, and
-re-corrupted with the unit's): scale factors and misalignments from the unit, and the bias the
-drop's own in-run bias history about its mean plus the unit's mean turn-on bias plus a
-run-to-run residual of ``RUN_TO_RUN`` times the preset's turn-on sigma. (The simulator's own
-``unit_seed`` will replace this when it lands.)
+A unit is the simulator's physical IMU (``simulate_drop(..., unit_seed=U)``): every drop of it
+shares the unit's scale factors, misalignments and mean turn-on bias; each drop's own seed
+draws the run-to-run turn-on residual (``UNIT_RUN_TO_RUN_FRACTION`` of the preset's turn-on
+sigma), the in-run bias (Gauss-Markov, random walk, thermal warm-up and cycle) and the noise.
 
 Then ``calibrate_unit`` (what ``pdpas calibrate`` runs) on the calibration drops, and the best
-method on every evaluation drop twice: uncalibrated (as ``pdpas process``) and with
-``apply_calibration`` (as ``pdpas process --calibration``). Target: the calibrated pre-GPS
-(exit to GPS acquisition) horizontal position RMS <= 0.7x the uncalibrated, per grade (median
-over the evaluation drops), and the calibration of the drops within 30 s warm.
+method on every evaluation drop three times: uncalibrated (``pdpas process``), with the
+estimated unit (``pdpas process --calibration UNIT.toml``: ``process_drop(calibration=...)``)
+and, as the ceiling of what any calibration can give, with the unit's TRUE repeatable errors
+(scale factors, misalignments, mean turn-on bias; run-to-run spread from the simulator).
+Targets (issue 15): the calibrated pre-GPS (exit to GPS acquisition) horizontal position RMS
+<= 0.7x the uncalibrated, per grade (median over the evaluation drops); for paper grade the
+calibrated pre-GPS RMS <= 3 m horizontal and vertical (median); the calibration of the
+drops within 30 s warm.
 
 Run: ``python experiments/calibration_study.py [--grades paper consumer] [--cal 4] [--eval 3]``.
 Writes ``experiments/results/calibration_study.json``.
 """
 
 import argparse
-import dataclasses
 import sys
 import time
 from pathlib import Path
@@ -30,133 +30,108 @@ jax.config.update("jax_enable_x64", True)
 
 import numpy as np  # noqa: E402
 
+import calibration as cal  # noqa: E402
 import pdpas_jax as pj  # noqa: E402
-from pdpas_jax.app import (  # noqa: E402
-    StepLog,
-    apply_calibration,
-    calibrate_unit,
-    finish_drop,
-    prepare_drop,
-    run_best,
-    unit_toml,
-)
+from pdpas_jax.app import UnitCalibration, calibrate_unit, process_drop, unit_toml  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).parent))
 from _common import target, write_results  # noqa: E402
 
-RUN_TO_RUN = 0.2  # run-to-run turn-on residual, in units of the preset's turn-on sigma
+RUN_TO_RUN = 0.25  # the simulator's UNIT_RUN_TO_RUN_FRACTION (pdpas_jax._sim._sensor_models)
 
 
-def unit_errors(grade: str, unit_seed: int) -> dict:
-    """The unit's repeatable errors drawn from the preset (NumPy, SI)."""
+def true_unit(grade: str, truth: dict) -> UnitCalibration:
+    """The unit's true repeatable errors as a unit file would hold them (the ceiling)."""
+    u = truth["unit"]
     s = pj.IMU_PRESETS[grade].si()
-    rng = np.random.default_rng(unit_seed)
-    off = 1.0 - np.eye(3)
-    return {
-        "gyro_scale": rng.standard_normal(3) * s.gyro_scale,
-        "accel_scale": rng.standard_normal(3) * s.accel_scale,
-        "gyro_misalign": rng.standard_normal((3, 3)) * s.gyro_misalign * off,
-        "accel_misalign": rng.standard_normal((3, 3)) * s.accel_misalign * off,
-        "gyro_turn_on": rng.standard_normal(3) * s.gyro_turn_on,
-        "accel_turn_on": rng.standard_normal(3) * s.accel_turn_on,
-        "si": s,
-    }
-
-
-def unit_drop(grade: str, seed: int, unit: dict, *, drop_agl_m: float = 600.0):
-    """A simulated drop of ``unit`` (see the module docstring) and its applied errors."""
-    sim = pj.simulate_drop("cds", grade, seed=seed, duration="short", drop_agl_m=drop_agl_m)
-    drop = sim.drop
-    own = sim.truth["sensor"].errors
-    t, w, f = drop.imu_arrays()
-    measured = pj.Imu(t, w, f)
-    clean = pj.correct_imu(measured, own)  # white noise and quantisation remain
-    rng = np.random.default_rng(10_000 + seed)
-    s = unit["si"]
-    g_own, a_own = np.asarray(own.gyro_bias), np.asarray(own.accel_bias)
-    g_bias = (
-        g_own
-        - g_own.mean(0)
-        + unit["gyro_turn_on"]
-        + RUN_TO_RUN * s.gyro_turn_on * rng.standard_normal(3)
-    )
-    a_bias = (
-        a_own
-        - a_own.mean(0)
-        + unit["accel_turn_on"]
-        + RUN_TO_RUN * s.accel_turn_on * rng.standard_normal(3)
-    )
-    errors = pj.SensorErrors(
-        g_bias, a_bias, unit["gyro_scale"], unit["accel_scale"], unit["gyro_misalign"],
-        unit["accel_misalign"],
+    nan3, z = np.full(3, np.nan), np.zeros(3)
+    return UnitCalibration(
+        "truth", [], [], u.gyro_turn_on, z, np.full(3, RUN_TO_RUN * s.gyro_turn_on),
+        u.accel_turn_on, z, np.full(3, RUN_TO_RUN * s.accel_turn_on), nan3, nan3, nan3, nan3,
+        u.gyro_scale, z, u.accel_scale, z, gyro_misalign=u.gyro_misalign,
+        gyro_misalign_sigma=np.zeros((3, 3)), accel_misalign=u.accel_misalign,
+        accel_misalign_sigma=np.zeros((3, 3)),
     )  # fmt: skip
-    new = pj.apply_sensor_errors(clean, errors)
-    imu = drop.imu.copy()
-    cols = ["dthx", "dthy", "dthz", "dvx", "dvy", "dvz"]
-    imu[cols] = np.concatenate([np.asarray(new.dtheta_b), np.asarray(new.dv_b)], axis=1)
-    return dataclasses.replace(drop, imu=imu), sim.truth
 
 
-def pre_gps_error(drop, errors_and_priors=None):
+def pre_gps_error(drop, unit=None):
     """Horizontal and vertical position RMS, exit to GPS acquisition, of the best method."""
-    log = StepLog(None)
-    prep = prepare_drop(drop, log)
-    if errors_and_priors is not None:
-        errors, priors = errors_and_priors(drop, prep)
-        prep = prep._replace(errors=errors, bias_sigma=priors["bias_sigma"])
-        if priors["settings"]:
-            drop = dataclasses.replace(
-                drop, settings=dataclasses.replace(drop.settings, **priors["settings"])
-            )
-    sol = run_best(drop, prep.imu, prep.ic, prep.errors, prep.bias_sigma, prep.events, log)
-    res = finish_drop(drop, prep, {"best": sol}, log)
+    res = process_drop(drop, ("best",), progress=None, calibration=unit)
     ph = res.errors["best"]["truth"]["phases"]["exit_to_gps"]
     return ph["pos_horiz_m"]["rms"], ph["pos_vert_m"]["rms"]
 
 
+def _off(m):
+    return np.asarray([m[i, j] for i, j in cal.OFF_DIAGONAL])
+
+
 def study(grade: str, n_cal: int, n_eval: int, unit_seed: int, seed0: int) -> dict:
-    unit = unit_errors(grade, unit_seed)
     t0 = time.perf_counter()
-    drops = [unit_drop(grade, seed0 + i, unit)[0] for i in range(n_cal + n_eval)]
+    sims = [
+        pj.simulate_drop("cds", grade, seed=seed0 + i, duration="short", unit_seed=unit_seed)
+        for i in range(n_cal + n_eval)
+    ]
     t_sim = time.perf_counter() - t0
-    cal_drops, eval_drops = drops[:n_cal], drops[n_cal:]
+    truth_unit = sims[0].truth["unit"]
+    cal_drops = [s.drop for s in sims[:n_cal]]
+    name = f"{grade}-unit-{unit_seed}"
     t0 = time.perf_counter()
-    u = calibrate_unit(cal_drops, unit=f"{grade}-unit-{unit_seed}")
+    u = calibrate_unit(cal_drops, unit=name)
     cold = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    u = calibrate_unit(cal_drops, unit=f"{grade}-unit-{unit_seed}")
-    warm = time.perf_counter() - t0
+    t0, c0 = time.perf_counter(), time.process_time()
+    u = calibrate_unit(cal_drops, unit=name)
+    warm, warm_cpu = time.perf_counter() - t0, time.process_time() - c0
     print(unit_toml(u))
-
-    def apply(drop, prep):
-        return apply_calibration(drop, u, base=(prep.errors, prep.bias_sigma, prep.stationary))
-
     rows = []
-    for d in eval_drops:
-        h0, v0 = pre_gps_error(d)
-        h1, v1 = pre_gps_error(d, apply)
-        rows.append({"drop": d.settings.name, "uncal_h_m": h0, "uncal_v_m": v0, "cal_h_m": h1,
-                     "cal_v_m": v1})  # fmt: skip
+    for s in sims[n_cal:]:
+        h0, v0 = pre_gps_error(s.drop)
+        h1, v1 = pre_gps_error(s.drop, u)
+        h2, v2 = pre_gps_error(s.drop, true_unit(grade, s.truth))
+        rows.append({"drop": s.drop.name, "uncal_h_m": h0, "uncal_v_m": v0, "cal_h_m": h1,
+                     "cal_v_m": v1, "true_unit_h_m": h2, "true_unit_v_m": v2})  # fmt: skip
         print(grade, rows[-1])
-    ratio_h = float(np.median([r["cal_h_m"] / r["uncal_h_m"] for r in rows]))
-    ratio_v = float(np.median([r["cal_v_m"] / r["uncal_v_m"] for r in rows]))
+
+    def med(key):
+        return float(np.median([r[key] for r in rows]))
+
+    def ratio(a, b):
+        return float(np.median([r[a] / r[b] for r in rows]))
+
+    deg_h = np.pi / 180 / 3600
     return {
         "grade": grade,
+        "unit_seed": unit_seed,
         "rows": rows,
-        "ratio_h": ratio_h,
-        "ratio_v": ratio_v,
+        "ratio_h": ratio("cal_h_m", "uncal_h_m"),
+        "ratio_v": ratio("cal_v_m", "uncal_v_m"),
+        "ceiling_ratio_h": ratio("true_unit_h_m", "uncal_h_m"),
+        "ceiling_ratio_v": ratio("true_unit_v_m", "uncal_v_m"),
+        "cal_h_m": med("cal_h_m"),
+        "cal_v_m": med("cal_v_m"),
+        "uncal_h_m": med("uncal_h_m"),
+        "uncal_v_m": med("uncal_v_m"),
         "calibrate_cold_s": cold,
         "calibrate_warm_s": warm,
+        "calibrate_warm_cpu_s": warm_cpu,
         "simulate_s": t_sim,
+        "fit": {k: v for k, v in u.fit.items() if k != "seconds"},
         "scale_err_ppm": {
-            "gyro": ((u.gyro_scale - unit["gyro_scale"]) * 1e6).tolist(),
+            "gyro": ((u.gyro_scale - truth_unit.gyro_scale) * 1e6).tolist(),
             "gyro_sigma": (u.gyro_scale_sigma * 1e6).tolist(),
-            "accel": ((u.accel_scale - unit["accel_scale"]) * 1e6).tolist(),
+            "accel": ((u.accel_scale - truth_unit.accel_scale) * 1e6).tolist(),
             "accel_sigma": (u.accel_scale_sigma * 1e6).tolist(),
         },
+        "misalign_err_mrad": {
+            "gyro": (_off(u.gyro_misalign - truth_unit.gyro_misalign) * 1e3).tolist(),
+            "gyro_sigma": (_off(u.gyro_misalign_sigma) * 1e3).tolist(),
+            "accel": (_off(u.accel_misalign - truth_unit.accel_misalign) * 1e3).tolist(),
+            "accel_sigma": (_off(u.accel_misalign_sigma) * 1e3).tolist(),
+            "order": [list(x) for x in cal.OFF_DIAGONAL],
+        },
         "turn_on_err": {
-            "gyro_deg_h": ((u.gyro_turn_on - unit["gyro_turn_on"]) / (np.pi / 180 / 3600)).tolist(),
-            "accel_mg": ((u.accel_turn_on - unit["accel_turn_on"]) / 9.80665e-3).tolist(),
+            "gyro_deg_h": ((u.gyro_turn_on - truth_unit.gyro_turn_on) / deg_h).tolist(),
+            "accel_mg": ((u.accel_turn_on - truth_unit.accel_turn_on) / 9.80665e-3).tolist(),
+            "accel_spread_mg": (u.accel_turn_on_spread / 9.80665e-3).tolist(),
         },
     }
 
@@ -171,17 +146,13 @@ def main():
     results = [study(g, args.cal, args.eval, args.unit_seed, 100) for g in args.grades]
     targets = []
     for r in results:
+        g = r["grade"]
+        targets.append(target(f"{g}_pre_gps_h_cal_over_uncal", r["ratio_h"], 0.7, "x", True))
+        if g == "paper":
+            targets.append(target("paper_pre_gps_h_cal", r["cal_h_m"], 3.0, "m", True))
+            targets.append(target("paper_pre_gps_v_cal", r["cal_v_m"], 3.0, "m", True))
         targets.append(
-            target(f"{r['grade']}_pre_gps_h_cal_over_uncal", r["ratio_h"], 0.7, "x", True)
-        )
-        targets.append(
-            target(
-                f"{r['grade']}_calibrate_{args.cal}_drops_warm",
-                r["calibrate_warm_s"],
-                30.0,
-                "s",
-                True,
-            )
+            target(f"{g}_calibrate_{args.cal}_drops_warm", r["calibrate_warm_s"], 30.0, "s", True)
         )
     write_results(__file__, targets, results=results, run_to_run=RUN_TO_RUN)
 

@@ -66,13 +66,14 @@ def _priors(drop, **kw):
 
 
 def test_error_model_matches_the_exact_jacobian():
-    """The curvature model against ``jacfwd`` through the mechanization, block by block."""
+    """The curvature model against ``jacfwd`` through the mechanization, block by block
+    (scale factors and misalignments included)."""
     sim, imu, fixes, guess, _ = _descent_window("tactical", length_s=8.0)
     prob = cal.joint_problem(
         guess, imu, fixes, origin=cal.origin_of(sim.drop), knot_spacing_s=2.0,
         priors=_priors(sim.drop),
     )  # fmt: skip
-    cfg = CFG._replace(fit_scale=True)
+    cfg = CFG._replace(fit_scale=True, fit_misalignment=True)
     cols = _joint.columns(cfg, prob.coef0.shape[0])
     x = _joint.pack(_joint.JointParams(
         prob.priors.rpy, prob.priors.v_n, prob.priors.anchor, prob.priors.lever_arm_b,
@@ -98,6 +99,7 @@ def test_error_model_matches_the_exact_jacobian():
         "lever": (cols.lever_arm, 3), "position_bias": (cols.position_bias, 3),
         "gyro": (cols.gyro_coef, 3 * K), "accel": (cols.accel_coef, 3 * K),
         "gyro_scale": (cols.gyro_scale, 3), "accel_scale": (cols.accel_scale, 3),
+        "gyro_misalign": (cols.gyro_misalign, 6), "accel_misalign": (cols.accel_misalign, 6),
     }  # fmt: skip
     for name, (c, n) in blocks.items():
         a, b = J[:, c : c + n], Jm[:, c : c + n]

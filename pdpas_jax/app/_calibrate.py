@@ -3,10 +3,12 @@ motionless logs, written to a unit file that ``pdpas process --calibration`` app
 
 What is estimated, and from what:
 
-* **scale factors** (gyro and accelerometer, per axis) from the flight data: one joint fit per
-  drop (``calibration.joint_problem`` with ``JointConfig(fit_scale=True)``: initial conditions,
-  bias splines on all six channels, scale factors, GPS lever arm, antenna-to-load-station
-  offset, GPS position offset), all drops padded to one shape and fitted in ONE vmapped call
+* **scale factors and misalignments** (gyro and accelerometer: 3 scale factors and the 6
+  off-diagonal entries of each triad's matrix) from the flight data: one joint fit per
+  drop (``calibration.joint_problem`` with ``JointConfig(fit_scale=True,
+  fit_misalignment=True)``: initial conditions, bias splines on all six channels, scale
+  factors, misalignments, GPS lever arm, antenna-to-load-station offset, GPS position offset),
+  all drops padded to one shape and fitted in ONE vmapped call
   (``calibration.fit_joint_batch``); the unit value is the drops' inverse-variance mean with
   the run-to-run scatter folded into its sigma (``calibration.combine_runs``);
 * **turn-on bias** per axis: each drop's fitted bias averaged over its flight (the joint fit
@@ -44,7 +46,7 @@ from ._steps import StepLog
 from ._unit import UnitCalibration, unit_toml, write_unit
 
 FIX_BUCKET = 256
-JOINT_CONFIG = cal.JointConfig(fit_scale=True)
+JOINT_CONFIG = cal.JointConfig(fit_scale=True, fit_misalignment=True)
 
 
 # ------------------------------------------------------------------ motionless spans
@@ -114,6 +116,8 @@ def _joint_problem(drop: pj.Drop, prep, length: int, n_fix: int) -> cal.JointPro
         accel_level=tuple(a0),
         gyro_scale_sigma=0.03,
         accel_scale_sigma=0.03,
+        gyro_misalign_sigma_rad=0.03,
+        accel_misalign_sigma_rad=0.03,
     )
     return cal.joint_problem(
         ic.state, imu, fixes, origin=cal.origin_of(drop), knot_spacing_s=10.0, priors=spec,
@@ -147,6 +151,10 @@ def flight_fit(drops, preps, log: StepLog):
         "gyro_scale_sigma": np.asarray(fit.sigma.gyro_scale),
         "accel_scale": np.asarray(fit.params.accel_scale),
         "accel_scale_sigma": np.asarray(fit.sigma.accel_scale),
+        "gyro_misalign": np.asarray(fit.params.gyro_misalign),  # (drops, 6) OFF_DIAGONAL
+        "gyro_misalign_sigma": np.asarray(fit.sigma.gyro_misalign),
+        "accel_misalign": np.asarray(fit.params.accel_misalign),
+        "accel_misalign_sigma": np.asarray(fit.sigma.accel_misalign),
         "gyro_bias_mean": mean_g,
         "accel_bias_mean": mean_a,
         "converged": np.asarray(fit.converged).tolist(),
@@ -200,6 +208,14 @@ def calibrate_unit(
         ff = flight_fit(drops, preps, log)
         sg = cal.combine_runs(ff["gyro_scale"], ff["gyro_scale_sigma"])
         sa = cal.combine_runs(ff["accel_scale"], ff["accel_scale_sigma"])
+        mg = cal.combine_runs(ff["gyro_misalign"], ff["gyro_misalign_sigma"])
+        ma = cal.combine_runs(ff["accel_misalign"], ff["accel_misalign_sigma"])
+        mis = {
+            "gyro_misalign": _matrix(mg.mean),
+            "gyro_misalign_sigma": _matrix(mg.sigma),
+            "accel_misalign": _matrix(ma.mean),
+            "accel_misalign_sigma": _matrix(ma.sigma),
+        }
         tg = cal.combine_runs(ff["gyro_bias_mean"])
         ta = cal.combine_runs(ff["accel_bias_mean"])
         fit_info = {k: v for k, v in ff.items() if not isinstance(v, np.ndarray)}
@@ -210,6 +226,7 @@ def calibrate_unit(
         ta = cal.Combined(nan3, nan3, nan3, 0)
         sg = sa = cal.Combined(nan3, nan3, nan3, 0)
         fit_info = {"drops": 0}
+        mis = {}
     return UnitCalibration(
         unit=unit,
         drops=[d.settings.name for d in drops],
@@ -230,7 +247,16 @@ def calibrate_unit(
         accel_scale_sigma=sa.sigma,
         fit=fit_info,
         created=datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
+        **mis,
     )
+
+
+def _matrix(m6) -> np.ndarray:
+    """(6,) off-diagonal entries (``calibration.OFF_DIAGONAL``) -> (3, 3), zero diagonal."""
+    out = np.zeros((3, 3))
+    for k, (i, j) in enumerate(cal.OFF_DIAGONAL):
+        out[i, j] = m6[k]
+    return out
 
 
 # ------------------------------------------------------------------ command

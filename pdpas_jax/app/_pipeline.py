@@ -50,6 +50,7 @@ from .._estimation.noise_id import CONSUMER_MEMS_DEFAULT
 from ._analysis import error_analysis
 from ._best import run_best, run_best_flight
 from ._figures import write_figures
+from ._fit import run_fit
 from ._flight import flight_noise, gap_mask
 from ._geojson import track_geojson
 from ._memory import check_memory
@@ -146,6 +147,8 @@ def process_drop(
                 drop, prep.imu, prep.ic, prep.errors, prep.bias_sigma, prep.events, log,
                 list(prep.gaps),
             )
+        elif m == "fit":
+            solutions[m] = run_fit(drop, prep, log)
         elif m == "best":
             solutions[m] = run_best(
                 drop, prep.imu, prep.ic, prep.errors, prep.bias_sigma, prep.events, log
@@ -297,7 +300,7 @@ def write_outputs(
 def process_command(args: argparse.Namespace) -> int:
     """``pdpas process DROP --out OUT [--method best|paper] [--compare]``."""
 
-    check_memory(args.drop, methods=2 if args.compare else 1, what="this drop")
+    check_memory(args.drop, methods=3 if args.compare else 1, what="this drop")
     t0 = time.perf_counter()
     print(f"pdpas process {args.drop}")
     log = StepLog(print)
@@ -310,7 +313,7 @@ def process_command(args: argparse.Namespace) -> int:
         # a drop keeps today's rule: gaps are an error (or filled up to 1 s with --repair)
         drop = load_drop(args.drop, repair=args.repair)
     check_target(drop)  # a bad [target] fails here, before the processing
-    methods = ("paper", "best") if args.compare else (args.method,)
+    methods = ("paper", "fit", "best") if args.compare else (args.method,)
     calibration = getattr(args, "calibration", None)
     result = process_drop(drop, methods, log=log, calibration=calibration)
     primary = args.method if not args.compare else "best"
