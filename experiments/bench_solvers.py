@@ -2,7 +2,8 @@
 
 The same problem (a short CDS drop released from 600 m, tactical IMU, 200 Hz, first motion to
 the end: initial conditions, bias splines every 10 s on six channels, lever arm, station
-offset, GPS position offset, optionally scale factors) solved by the library's LM (curvature
+offset, GPS position offset, optionally scale factors, and scale factors with misalignments:
+the fit method's problem) solved by the library's LM (curvature
 from the INS error model) and by preconditioned L-BFGS with the zoom line search (exact
 reverse-mode gradients). Reported: cold and warm wall time, final cost, iterations and
 function evaluations, and L-BFGS's time to reach the LM's final cost plus one (chi-square
@@ -51,8 +52,10 @@ def main():
     sim = pj.simulate_drop("cds", "tactical", seed=1, duration="short", drop_agl_m=600.0)
     problem = joint_full_drop(sim)
     rows, targets = [], []
-    for scale in (False, True):
-        config = cal.JointConfig(fit_scale=scale)
+    cases = (("no_scale", False, False), ("with_scale", True, False),
+             ("scale_misalignment", True, True))  # fmt: skip
+    for tag, scale, mis in cases:
+        config = cal.JointConfig(fit_scale=scale, fit_misalignment=mis)
         lm = lambda c=config: cal.fit_joint(problem, c)
         cold_lm = first_call_time(lm)
         warm_lm = warm(lm, args.repeats)
@@ -67,7 +70,6 @@ def main():
         it_lb = int(f_lb.iterations)
         reach = np.flatnonzero(hist <= c_lm + 1.0)
         t_reach = (reach[0] * warm_lb / max(it_lb, 1)) if reach.size else float("nan")
-        tag = "with_scale" if scale else "no_scale"
         rows += [
             {"case": f"lm_{tag}", "params": int(f_lm.uncertainty.sigma.shape[0]),
              "cold_s": cold_lm, "warm_s": warm_lm, "cost": c_lm,

@@ -51,6 +51,7 @@ from .._data.io import load_drop
 from .._estimation.gps import pad_fixes
 from ._best import BestInputs, _filter_and_smooth, best_inputs, best_solution, gate_failed
 from ._campaign_report import campaign_table, spread_table, write_campaign_report
+from ._fit import run_fit
 from ._memory import check_memory
 from ._paths import OutputNames, OutputSet, retarget_report
 from ._pipeline import ProcessResult, finish_drop, write_outputs
@@ -259,6 +260,7 @@ def process_campaign(
     progress: Callable[[str], None] | None = print,
     names: OutputNames | None = None,
     calibration=None,
+    methods: Sequence[str] = ("best",),
 ) -> CampaignResult:
     """Process many drops with the best method, the filter and smoother batched.
 
@@ -278,6 +280,8 @@ def process_campaign(
         calibration: the drops' IMU unit (a ``UnitCalibration`` or the path of its unit
             file; ``pdpas campaign --calibration``), applied to every drop as by
             :func:`~pdpas_jax.app._pipeline.process_drop`.
+        methods: ``("best",)`` or ``("best", "fit")``: the fit method (``_fit.run_fit``, one
+            compiled joint fit per drop, drops of one shape bucket share the compilation) too.
 
     Returns:
         :class:`CampaignResult` keyed by drop name (folder name for failures before loading).
@@ -362,8 +366,10 @@ def process_campaign(
         smooth, updates, lifted = outputs[name]
         smooth = jax.tree.map(jnp.asarray, smooth)
         try:
-            sol = best_solution(inp, smooth, updates, lifted)
-            results[name] = finish_drop(drop, prep, {"best": sol}, log)
+            sols = {"best": best_solution(inp, smooth, updates, lifted)}
+            if "fit" in methods:
+                sols["fit"] = run_fit(drop, prep, log)
+            results[name] = finish_drop(drop, prep, sols, log)
         except (ValueError, FloatingPointError) as e:
             failures[name] = f"{type(e).__name__}: {e}"
     timings["tables and error analysis"] = time.perf_counter() - t3
@@ -419,6 +425,8 @@ def campaign_command(args) -> int:
     tables, failures, timings, n_ok = [], {}, {}, 0
     names = OutputNames(say=_stderr)
     unit = as_unit(getattr(args, "calibration", None))  # a bad unit file fails before any drop
+    methods = ("best", "fit") if getattr(args, "fit", False) else ("best",)
+    fit_tables = []
     with OutputSet(out, "campaign", say=_stderr) as outs:
         for i in range(0, len(folders), size):
             part = folders[i : i + size]
@@ -427,7 +435,7 @@ def campaign_command(args) -> int:
             _check_batch_memory(part, size)
             result = process_campaign(
                 part, batch_size=size, repair=args.repair, progress=print, names=names,
-                calibration=unit,
+                calibration=unit, methods=methods,
             )
             bar = _Progress(len(result.results), "drop outputs written", _stderr)
             t1 = time.perf_counter()
@@ -441,6 +449,8 @@ def campaign_command(args) -> int:
             table = campaign_table(result)
             table.insert(1, "drop_name", [names.original.get(n, "") for n in table["name"]])
             tables.append(table)
+            if "fit" in methods:
+                fit_tables.append(campaign_table(result, "fit"))
             failures.update(result.failures)
             for k, v in result.timings.items():
                 timings[k] = timings.get(k, 0.0) + v
@@ -450,6 +460,10 @@ def campaign_command(args) -> int:
         spread = spread_table(table)
         summary = CampaignResult({}, failures, timings)
         write_campaign_report(outs.stage, summary, table, spread)
+        if fit_tables:  # the fit method's rows, as campaign.csv's columns
+            pd.concat(fit_tables, ignore_index=True).to_csv(
+                outs.stage / "campaign_fit.csv", index=False
+            )
         outs.publish(last=CAMPAIGN_FILES)
     report = out / "campaign.html"
     print(f"{n_ok} drop(s) processed, {len(failures)} failed")

@@ -280,6 +280,8 @@ def _parser() -> argparse.ArgumentParser:
     camp.add_argument("--repair", action="store_true", help="repair recoverable input problems")
     camp.add_argument("--crs", default=None, metavar="EPSG:NNNN", help=_CRS_HELP)
     camp.add_argument("--calibration", default=None, metavar="UNIT.toml", help=_CAL_HELP)
+    camp.add_argument("--fit", action="store_true",
+                      help="also the fit method per drop (trajectory_fit.csv, campaign_fit.csv)")
     camp.set_defaults(func=_cmd_campaign)
 
     ref = sub.add_parser(

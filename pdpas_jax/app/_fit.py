@@ -3,7 +3,7 @@ fit as a full processing method.
 
 One joint fit (``calibration.fit_joint``, one compiled Levenberg-Marquardt loop over the full
 mechanization) of everything a drop's INS run depends on, to the payload's GPS velocities and
-positions after exit:
+positions from GPS acquisition after exit to impact:
 
 * the Euler angles and velocity at the start of the processed span (the aircraft IC's values
   and sigmas as priors);
@@ -53,9 +53,15 @@ def fit_problem(drop: Drop, prep: Prepared, events: Events) -> tuple[cal.JointPr
     s = drop.settings
     imu, n = pad_imu(prep.imu, SHAPE_BUCKET)
     t = np.asarray(prep.imu.t)
-    t_from = (events.exit if events.exit is not None else float(t[0])) + 0.5
+    # The payload's own fixes: from GPS acquisition after exit (the record's rows just after
+    # the detected exit can still be the aircraft's re-broadcast antenna, tens of metres
+    # away, which a least-squares fit cannot reject as the filter's gate does), to impact.
+    if events.gps_acquired is not None:
+        t_from, after = float(events.gps_acquired), False
+    else:
+        t_from, after = (events.exit if events.exit is not None else float(t[0])) + 0.5, True
     t_end = events.impact if events.impact is not None else float(t[-1])
-    fixes = fixes_from_drop(drop, t_from, t_end, after=True, bucket=FIT_FIX_BUCKET)
+    fixes = fixes_from_drop(drop, t_from, t_end, after=after, bucket=FIT_FIX_BUCKET)
     ic = prep.ic
     aircraft = None
     if s.kind == "drop" and drop.bus1553 is not None and len(drop.bus1553):

@@ -8,7 +8,7 @@ The chain of the paper's script (Figure 12), every step logged and timed:
    the rigging offset), antenna position carried to the load station;
 4. the interval of interest, from first motion (time zero of the plots) to the end of the data;
 5. events from the IMU: exit, opening shock, impact; GPS acquisition from the fixes;
-6. the solution, by one of two methods:
+6. the solution, by one of three methods:
 
    * ``paper``: the pipeline as published: constant stationary biases, aircraft IC, forward
      INS, and after GPS acquisition an Euler-IC (and velocity) re-fit to the GPS velocities
@@ -19,6 +19,9 @@ The chain of the paper's script (Figure 12), every step logged and timed:
      GPS-covered descent backwards through the outage to exit and first motion: the optimal
      merge of the forward and backward solutions the paper recommends for the span without
      GPS. It also reports the Euler-IC fits every 5 s as diagnostics;
+   * ``fit``: one exact-gradient joint fit over the whole drop (``_fit.py``: initial
+     conditions, bias splines, scale factors and misalignments, lever arm, station offset),
+     the solution its fitted forward mechanization;
 
 7. errors against truth or KTM data per phase, figures, ``report.html``, a GeoJSON track, and
    ``trajectory.csv`` / ``.parquet`` and ``summary.json`` written atomically.
