@@ -42,7 +42,6 @@ from .._core.errors import DropError
 from .._estimation.allan import allan_deviation, noise_from_allan
 from ._prepare import prepare_drop
 from ._records import SHAPE_BUCKET, pad_imu
-from ._sensor_model import sensor_prior
 from ._steps import StepLog
 from ._unit import UnitCalibration, unit_toml, write_unit
 
@@ -107,7 +106,6 @@ def _joint_problem(drop: pj.Drop, prep, length: int, n_fix: int) -> cal.JointPro
     fixes = cal.fixes_from_drop(drop, t_from, t_end, size=n_fix)
     g0 = np.asarray(prep.errors.gyro_bias, np.float64)
     a0 = np.asarray(prep.errors.accel_bias, np.float64)
-    cls = sensor_prior(drop)
     spec = cal.PriorSpec.from_settings(
         s,
         rpy_sigma_deg=tuple(np.rad2deg(np.asarray(ic.rpy_sigma))),
@@ -116,12 +114,10 @@ def _joint_problem(drop: pj.Drop, prep, length: int, n_fix: int) -> cal.JointPro
         lever_arm_sigma_m=(0.1, 0.1, 0.1),
         gyro_level=tuple(g0),
         accel_level=tuple(a0),
-        # the datasheet class's sigmas, the best method's priors too: a drop that barely
-        # excites an axis leaves its estimate at zero, not at noise
-        gyro_scale_sigma=float(cls.gyro_scale),
-        accel_scale_sigma=float(cls.accel_scale),
-        gyro_misalign_sigma_rad=float(cls.gyro_misalign_rad),
-        accel_misalign_sigma_rad=float(cls.accel_misalign_rad),
+        gyro_scale_sigma=0.03,
+        accel_scale_sigma=0.03,
+        gyro_misalign_sigma_rad=0.03,
+        accel_misalign_sigma_rad=0.03,
     )
     return cal.joint_problem(
         ic.state, imu, fixes, origin=cal.origin_of(drop), knot_spacing_s=10.0, priors=spec,
