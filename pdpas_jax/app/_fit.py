@@ -25,6 +25,7 @@ buckets of ``_records`` so drops of similar length share one compilation.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 
@@ -68,7 +69,8 @@ def fit_problem(drop: Drop, prep: Prepared, events: Events) -> tuple[cal.JointPr
         tb = drop.bus1553["t"].to_numpy(np.float64)
         aircraft = cal.aircraft_initial_state(drop, float(np.clip(t[0], tb[0], tb[-1])))
     prior = sensor_prior(drop)
-    g_sig, a_sig = (np.asarray(x, np.float64) for x in prep.bias_sigma)
+    g_sig = np.maximum(np.asarray(prep.bias_sigma[0], np.float64), 1e-9)  # rad/s
+    a_sig = np.maximum(np.asarray(prep.bias_sigma[1], np.float64), 1e-8)  # m/s^2
     spec = cal.PriorSpec.from_settings(
         s,
         rpy_sigma_deg=tuple(np.rad2deg(np.asarray(ic.sigma["att_rad"], np.float64))),
@@ -84,14 +86,21 @@ def fit_problem(drop: Drop, prep: Prepared, events: Events) -> tuple[cal.JointPr
         gyro_misalign_sigma_rad=float(prior.gyro_misalign_rad),
         accel_misalign_sigma_rad=float(prior.accel_misalign_rad),
     )
+    # A stated zero (a perfect sensor, the simulator's ideal preset) is floored: a zero sigma
+    # would divide the smoothness and level residuals by zero.
+    for field in ("gyro_bias_instability_deg_h", "accel_bias_instability_mg"):
+        floor = 1e-3  # deg/h, mg
+        v = getattr(spec, field)
+        if v is not None and v < floor:
+            spec = dataclasses.replace(spec, **{field: floor})
     if spec.gyro_bias_instability_deg_h is None or spec.accel_bias_instability_mg is None:
         # the splines' smoothness from the filter's noise model (the consumer-MEMS default)
         noise, _ = noise_spec(drop)
-        spec = cal.PriorSpec(**{
-            **spec.__dict__,
-            "gyro_bias_instability_deg_h": float(noise.gyro_bias_sigma) * 180 / math.pi * 3600,
-            "accel_bias_instability_mg": float(noise.accel_bias_sigma) / 9.80665e-3,
-        })  # fmt: skip
+        spec = dataclasses.replace(
+            spec,
+            gyro_bias_instability_deg_h=float(noise.gyro_bias_sigma) * 180 / math.pi * 3600,
+            accel_bias_instability_mg=float(noise.accel_bias_sigma) / 9.80665e-3,
+        )
     state = ic.state._replace(t=jnp.asarray(imu.t[0], jnp.float64))
     problem = cal.joint_problem(
         state, imu, fixes, origin=origin_of(drop), knot_spacing_s=KNOT_SPACING_S, priors=spec,
