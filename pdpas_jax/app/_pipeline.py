@@ -8,7 +8,7 @@ The chain of the paper's script (Figure 12), every step logged and timed:
    the rigging offset), antenna position carried to the load station;
 4. the interval of interest, from first motion (time zero of the plots) to the end of the data;
 5. events from the IMU: exit, opening shock, impact; GPS acquisition from the fixes;
-6. the solution, by one of two methods:
+6. the solution, by one of three methods:
 
    * ``paper``: the pipeline as published: constant stationary biases, aircraft IC, forward
      INS, and after GPS acquisition an Euler-IC (and velocity) re-fit to the GPS velocities
@@ -19,6 +19,9 @@ The chain of the paper's script (Figure 12), every step logged and timed:
      GPS-covered descent backwards through the outage to exit and first motion: the optimal
      merge of the forward and backward solutions the paper recommends for the span without
      GPS. It also reports the Euler-IC fits every 5 s as diagnostics;
+   * ``fit``: one exact-gradient joint fit over the whole drop (``_fit.py``: initial
+     conditions, bias splines, scale factors and misalignments, lever arm, station offset),
+     the solution its fitted forward mechanization;
 
 7. errors against truth or KTM data per phase, figures, ``report.html``, a GeoJSON track, and
    ``trajectory.csv`` / ``.parquet`` and ``summary.json`` written atomically.
@@ -50,6 +53,7 @@ from .._estimation.noise_id import CONSUMER_MEMS_DEFAULT
 from ._analysis import error_analysis
 from ._best import run_best, run_best_flight
 from ._figures import write_figures
+from ._fit import run_fit
 from ._flight import flight_noise, gap_mask
 from ._geojson import track_geojson
 from ._memory import check_memory
@@ -61,6 +65,7 @@ from ._records import ProcessResult, Solution
 from ._report import write_report
 from ._sensor_model import noise_spec
 from ._steps import StepLog
+from ._unit import as_unit, with_unit_noise
 
 
 @jax.jit
@@ -117,21 +122,27 @@ def process_drop(
     log: StepLog | None = None,
     *,
     yaw0_rad: float = 0.0,
+    calibration=None,
 ) -> ProcessResult:
     """Run the processing chain on a loaded drop (see the module docstring).
 
     IMU gaps left in the record (``load_drop(..., allow_gaps=True)``, a logger's dropouts) are
     bridged first (:func:`pdpas_jax._data.gaps.bridge_gaps`: up to 10 s, longer ones raise
     DropError); a flight's noise model is filled from its record (:func:`_flight.flight_noise`).
-    ``yaw0_rad``: a flight's first heading hypothesis (the result must not depend on it)."""
+    ``yaw0_rad``: a flight's first heading hypothesis (the result must not depend on it).
+    ``calibration``: the drop's IMU unit, a ``UnitCalibration`` or the path of its
+    ``pdpas-unit/1`` file (``pdpas process --calibration``; what it changes: ``_unit``)."""
     log = log or StepLog(progress)
+    unit = as_unit(calibration)
+    if unit is not None:
+        drop = with_unit_noise(drop, unit)
     drop, gaps = bridge_gaps(drop)
     noise_info = None
     if drop.settings.kind == "flight":
         drop, noise_info = log.run(
             "noise model from the record", flight_noise, drop, imu_from_drop(drop)
         )
-    prep = prepare_drop(drop, log, yaw0_rad=yaw0_rad)
+    prep = prepare_drop(drop, log, yaw0_rad=yaw0_rad, calibration=unit)
     if gaps or noise_info is not None:
         flight = dict(prep.flight or {})
         if noise_info is not None:
@@ -146,6 +157,8 @@ def process_drop(
                 drop, prep.imu, prep.ic, prep.errors, prep.bias_sigma, prep.events, log,
                 list(prep.gaps),
             )
+        elif m == "fit":
+            solutions[m] = run_fit(drop, prep, log)
         elif m == "best":
             solutions[m] = run_best(
                 drop, prep.imu, prep.ic, prep.errors, prep.bias_sigma, prep.events, log
@@ -297,7 +310,7 @@ def write_outputs(
 def process_command(args: argparse.Namespace) -> int:
     """``pdpas process DROP --out OUT [--method best|paper] [--compare]``."""
 
-    check_memory(args.drop, methods=2 if args.compare else 1, what="this drop")
+    check_memory(args.drop, methods=3 if args.compare else 1, what="this drop")
     t0 = time.perf_counter()
     print(f"pdpas process {args.drop}")
     log = StepLog(print)
@@ -310,8 +323,9 @@ def process_command(args: argparse.Namespace) -> int:
         # a drop keeps today's rule: gaps are an error (or filled up to 1 s with --repair)
         drop = load_drop(args.drop, repair=args.repair)
     check_target(drop)  # a bad [target] fails here, before the processing
-    methods = ("paper", "best") if args.compare else (args.method,)
-    result = process_drop(drop, methods, log=log)
+    methods = ("paper", "fit", "best") if args.compare else (args.method,)
+    calibration = getattr(args, "calibration", None)
+    result = process_drop(drop, methods, log=log, calibration=calibration)
     primary = args.method if not args.compare else "best"
     out = Path(args.out)
     # All or nothing: every file is written into a staging folder inside OUT and moved into

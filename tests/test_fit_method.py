@@ -1,0 +1,51 @@
+"""``pdpas process --method fit``: the whole-drop joint fit as a processing method
+(``pdpas_jax/app/_fit.py``), against the best method and the simulator's truth."""
+
+import numpy as np
+import pytest
+
+import pdpas_jax as pj
+from pdpas_jax.app._campaign import process_campaign
+from pdpas_jax.app._pipeline import process_drop
+
+
+@pytest.fixture(scope="module")
+def sim():
+    return pj.simulate_drop("cds", "tactical", seed=7, duration="short")
+
+
+@pytest.fixture(scope="module")
+def result(sim):
+    return process_drop(sim.drop, ("best", "fit"), progress=None)
+
+
+def _pre_gps(res, m, q):
+    return res.errors[m]["truth"]["phases"]["exit_to_gps"][q]["rms"]
+
+
+def test_fit_converges_and_stays_within_metres_before_gps(result):
+    """The fit's pre-GPS position error on a tactical drop (exit to GPS acquisition, against
+    truth): a few metres (measured 1.3-1.9 m horizontal, 2.5-3.4 m vertical on two other
+    seeds, experiments/fit_method.py; the best method 0.7-1.0 m and 0.4-0.5 m: the issue's
+    1.5x target is not met on this preset)."""
+    d = result.solutions["fit"].diagnostics
+    assert d["converged"], d
+    assert _pre_gps(result, "fit", "pos_horiz_m") < 3.0
+    assert _pre_gps(result, "fit", "pos_vert_m") < 5.0
+
+
+def test_fit_recovers_the_lever_arm_and_scale_factors_within_3_sigma(result, sim):
+    f = result.solutions["fit"].fitted
+    lever = np.asarray(sim.truth["lever_arm_m"])
+    err = np.abs(np.asarray(f["gps_lever_arm_m"]["value"]) - lever)
+    assert np.all(err < 3.0 * np.asarray(f["gps_lever_arm_m"]["sigma"])), err
+    true_scale = np.asarray(sim.truth["sensor"].errors.accel_scale) * 1e6
+    err = np.abs(np.asarray(f["accel_scale_ppm"]["value"]) - true_scale)
+    assert np.all(err < 3.0 * np.asarray(f["accel_scale_ppm"]["sigma"])), err
+
+
+def test_campaign_runs_the_fit_as_process_does(sim, result):
+    camp = process_campaign([sim.drop], progress=None, methods=("best", "fit"))
+    (res,) = camp.results.values()
+    one = _pre_gps(result, "fit", "pos_horiz_m")
+    assert abs(_pre_gps(res, "fit", "pos_horiz_m") - one) < 1e-6
