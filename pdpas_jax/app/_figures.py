@@ -27,6 +27,7 @@ from ._html import finite as _finite
 from ._plotting import EVENT_STYLES as _EVENTS
 from ._plotting import (
     MAX_POINTS,
+    FigurePool,
     few_ticks,
     figure_legend,
     grid_box,
@@ -34,7 +35,6 @@ from ._plotting import (
     plot_line,
     save_figure,
 )
-from ._plotting import new_figure as _new
 
 __all__ = ["CAPTIONS", "write_figures", "descent_plan_figure"]
 
@@ -95,9 +95,11 @@ def _break_wraps(y: np.ndarray) -> np.ndarray:
 
 
 class _Context:
-    """What every figure needs: the time origin, events, outage spans and the references."""
+    """What every figure needs: the time origin, events, outage spans, the references and the
+    figures of each layout (`FigurePool`: the figures of one layout are drawn on one `Figure`)."""
 
     def __init__(self, solutions, drop, events):
+        self.figures = FigurePool()
         fm = events.get("first_motion")
         if fm is None and drop is not None:
             fm = drop.settings.first_motion
@@ -189,7 +191,7 @@ def _finish(fig: Figure, axes, title: str, path: Path) -> Path:
 
 
 def _velocity_figure(ctx, solutions, a, b, title, path) -> Path:
-    fig, axes = _new(4)
+    fig, axes = ctx.figures.new(4)
     axes = axes[:, 0]
     comps = (
         ("vn", "north velocity, m/s"),
@@ -277,7 +279,7 @@ def _position_figure(ctx, solutions, path) -> Path:
 
 def _euler_figure(ctx, solutions, path, difference: bool = False) -> Path | None:
     names = ("roll_deg", "pitch_deg", "yaw_deg")
-    fig, axes = _new(3)
+    fig, axes = ctx.figures.new(3)
     axes = axes[:, 0]
     items = list(solutions.items())
     base = items[0][1] if difference else None
@@ -324,7 +326,7 @@ def _error_figure(ctx, errors, quantities, title, path) -> Path | None:
     qs = [q for q in quantities if any(q in s.columns for s in series.values())]
     if not qs:
         return None
-    fig, axes = _new(len(qs))
+    fig, axes = ctx.figures.new(len(qs))
     axes = axes[:, 0]
     for i, (m, s) in enumerate(series.items()):
         w = _window(s, ctx.t_start, ctx.t_end)
@@ -345,7 +347,7 @@ def _uncertainty_figure(ctx, name, df, error, path) -> Path | None:
     qs = [q for q, s in SIGMA_COLUMNS.items() if s in df.columns]
     if not qs:
         return None
-    fig, axes = _new(3, 3, size=(14.0, 9.0), hspace=0.3, wspace=0.3)
+    fig, axes = ctx.figures.new(3, 3, size=(14.0, 9.0), hspace=0.3, wspace=0.3)
     w = _window(df, ctx.t_start, ctx.t_end)
     s = error.get("series") if error else None
     ws = _window(s, ctx.t_start, ctx.t_end) if isinstance(s, pd.DataFrame) else None

@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
+from matplotlib.transforms import Bbox
 
 __all__ = [
     "DPI",
@@ -22,6 +23,7 @@ __all__ = [
     "plot_line",
     "grid_box",
     "new_figure",
+    "FigurePool",
     "few_ticks",
     "figure_legend",
     "save_figure",
@@ -113,6 +115,65 @@ def new_figure(
     for ax in axes.ravel():
         few_ticks(ax)
     return fig, axes
+
+
+class FigurePool:
+    """Figures of one layout drawn one after the other on the same `Figure` and axes.
+
+    Most of the time of a fresh figure goes into matplotlib's axes and tick objects (each tick
+    is two lines, a grid line and two labels, created with a deep copy of its marker style);
+    the figures of one drop share a few layouts (the 4-panel velocity and error figures, the
+    3-panel Euler ones, the 3x3 uncertainty ones). `new` hands back the figure of that layout
+    emptied of what the previous one drew (its lines, spans, texts, legends, labels and data
+    limits: what `Axes.clear` resets, but the axes, their locators and tick objects are kept),
+    so that the next figure only moves the ticks it already has. The PNG is the one a fresh
+    figure draws (tests/test_report.py compares the pixels).
+    """
+
+    def __init__(self) -> None:
+        self._figures: dict[tuple, tuple[Figure, np.ndarray]] = {}
+
+    def new(
+        self,
+        nrows: int,
+        ncols: int = 1,
+        size: tuple[float, float] = (11.0, 8.5),
+        sharex: bool = True,
+        hspace: float = 0.12,
+        wspace: float = 0.22,
+    ) -> tuple[Figure, np.ndarray]:
+        """`new_figure`'s figure and axes, reused (emptied) when this layout was drawn before."""
+        key = (nrows, ncols, tuple(size), sharex, hspace, wspace)
+        if key not in self._figures:
+            self._figures[key] = new_figure(nrows, ncols, size, sharex, hspace, wspace)
+            return self._figures[key]
+        fig, axes = self._figures[key]
+        _empty(fig)
+        return fig, axes
+
+
+def _empty(fig: Figure) -> None:
+    """Remove what was drawn on ``fig`` and reset what `Axes.clear` resets for it (data limits,
+    autoscaling, labels, title, prop cycle), keeping the axes and their tick objects."""
+    for leg in list(fig.legends):
+        leg.remove()
+    if fig._suptitle is not None:
+        fig._suptitle.remove()
+        fig._suptitle = None
+    for ax in fig.axes:
+        for artist in [*ax.lines, *ax.collections, *ax.patches, *ax.texts, *ax.images]:
+            artist.remove()
+        if ax.legend_ is not None:
+            ax.legend_.remove()
+        ax.dataLim.set_points(Bbox.null().get_points())
+        ax.ignore_existing_data_limits = True
+        ax.set_autoscale_on(True)
+        ax.set_prop_cycle(None)
+        ax.set_title("")
+        ax.set_xlabel("")
+        ax.set_ylabel("")
+        ax.grid(False)
+        ax._request_autoscale_view()
 
 
 def few_ticks(ax) -> None:
