@@ -66,6 +66,8 @@ from ._lbfgs import fit_joint_lbfgs as fit_joint_lbfgs
 from ._lm import LMConfig as LMConfig
 from ._lm import LMResult as LMResult
 from ._lm import levenberg_marquardt as levenberg_marquardt
+from ._programs import run_program as run_program
+from ._programs import set_program_runner as set_program_runner
 from ._spline import SplineBasis as SplineBasis
 from ._spline import knot_count as knot_count
 from ._spline import spline_basis as spline_basis

@@ -36,6 +36,7 @@ import pdpas_jax as pj
 
 from ._covariance import gauss_newton_uncertainty
 from ._lm import exact_linearize, levenberg_marquardt
+from ._programs import run_program
 from ._stationary import level_angles
 
 DEG = np.pi / 180.0
@@ -206,7 +207,9 @@ def fit_rigging(
     if sel.sum() < 5 or tb.size < 10:
         raise ValueError(f"too few clinometer readings or 1553 samples before t = {t_end} s")
     accel = np.gradient(vel, tb, axis=0)
-    g_n, C_na = (np.asarray(x) for x in _bus_frames(np.deg2rad(pos[:, 0]), pos[:, 2], ang))
+    lat, h = jnp.asarray(np.deg2rad(pos[:, 0])), jnp.asarray(pos[:, 2])  # arrays, not views
+    frames = run_program("bus_frames", _bus_frames, lat, h, jnp.asarray(ang))
+    g_n, C_na = (np.asarray(x) for x in frames)
     h = np.einsum("kji,kj->ki", C_na, accel - g_n)
     # First-order low-pass, exact for a piecewise-constant input between bus samples.
     a = np.exp(-np.diff(tb, prepend=tb[0]) / tilt_time_constant_s)
@@ -224,15 +227,17 @@ def fit_rigging(
     h_at = _interp(tb, h_lp, tt[sel])
     tilt = np.deg2rad(drop.tilt.loc[sel, ["roll_deg", "pitch_deg"]].to_numpy(np.float64))
     prior = jnp.asarray(prior_sigma_deg, jnp.float64) * DEG
+    # A plain jitted call: its stored executable (run_program) crashes XLA:CPU when loaded.
     x, J, r = _solve_rigging(jnp.asarray(h_at), jnp.asarray(tilt), tilt_noise_deg * DEG, prior[:2])
     n = tilt.shape[0]
     # The residuals are correlated over the aircraft's wobble (seconds), not white: the
     # Gauss-Newton sigma is scaled by the residual level and by the readings per correlation
     # time (see _rigging_fit).
     per_corr = max(1.0, correlation_s * n / max(float(np.ptp(tt[sel])), 1e-3))
-    rpy, sigma, sigma_data, rms = _rigging_fit(
-        x, J, r, prior, per_corr, tilt_noise_deg, tilt_bias_sigma_deg * DEG
-    )
+    rpy, sigma, sigma_data, rms = run_program(
+        "rigging_fit", _rigging_fit, x, J, r, prior, jnp.asarray(per_corr),
+        jnp.asarray(tilt_noise_deg, jnp.float64), jnp.asarray(tilt_bias_sigma_deg * DEG),
+    )  # fmt: skip
     return RiggingFit(rpy, sigma, sigma_data, rms, int(n))
 
 
@@ -300,7 +305,9 @@ def aircraft_initial_state(
         given = (0.0, 0.0, 0.0) if isinstance(rigging, str) else rigging
         rig = jnp.asarray(given, jnp.float64) * DEG
         rig_sigma = jnp.asarray(rigging_sigma_deg, jnp.float64) * DEG
-    return _aircraft_ic(
+    return run_program(
+        "aircraft_ic",
+        _aircraft_ic,
         ac,
         jnp.asarray(rig, jnp.float64),
         jnp.asarray(rig_sigma, jnp.float64),

@@ -49,6 +49,8 @@ from jax import Array
 
 import pdpas_jax as pj
 
+from ._programs import run_program
+
 DEG = np.pi / 180.0
 
 
@@ -164,7 +166,9 @@ def stationary_calibration(
     else:
         yaw_in, yaw_var = jnp.asarray(0.0), 0.0
     gyro_prior = np.inf if gyro_bias_sigma is None else float(gyro_bias_sigma)
-    out = _solve_stationary(
+    out = run_program(
+        "stationary",
+        _solve_stationary,
         jnp.asarray(f_mean),
         jnp.asarray(w_mean),
         jnp.asarray(cov_f),

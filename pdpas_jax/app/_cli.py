@@ -343,6 +343,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     from ._cache import enable_compilation_cache
 
     enable_compilation_cache()  # compiled programs persist between runs (PDPAS_CACHE_DIR=off)
+    from calibration import set_program_runner
+
+    from ._executables import call as stored_program
+
+    # The fits (stationary calibration, aircraft IC) run from stored executables as the filter
+    # does: a warm process neither traces nor lowers them (a plain jitted call with the cache off).
+    set_program_runner(stored_program)
     func: Callable[[argparse.Namespace], int] = args.func
     try:
         with warnings.catch_warnings():
