@@ -131,7 +131,10 @@ def run_paper(
         pieces.append(jax.tree.map(lambda x: x[:-1], run))
         state = _state_at(run, -1)
     k_end = k_a + len(starts) * width
-    tail, n_tail = pad_imu(jax.tree.map(lambda x: x[k_end:], imu))
+    # The tail padded to the forward INS's length: the same program (one executable fewer to
+    # load per run); a forward run is causal, so the padding changes none of the tail's samples
+    # (tests/test_paper.py).
+    tail, n_tail = pad_imu(jax.tree.map(lambda x: x[k_end:], imu), length=int(padded.t.shape[0]))
     pieces.append(trim(mechanize(state, tail, errors), n_tail))
     traj = jax.tree.map(lambda *xs: np.concatenate(xs), *pieces)
     log.steps.append(
