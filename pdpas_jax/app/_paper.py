@@ -59,6 +59,15 @@ def mechanize(initial, imu, errors):
     )
 
 
+@jax.jit
+def _position_reset(lat_rad, lon_rad, h_m, q_nb, lever_arm_b, origin):
+    """The IMU's geodetic position under a GPS fix: the antenna's fix carried back along the
+    lever arm (attitude ``q_nb``). One program (not ~40 eager operations per Euler window)."""
+    r_fix = geodetic_to_ned(lat_rad, lon_rad, h_m, origin)
+    C_nb = dcm_from_rpy(rpy_from_quat(q_nb))
+    return ned_to_geodetic(r_fix - C_nb @ lever_arm_b, origin)
+
+
 def run_paper(
     drop: Drop, imu: Imu, ic: InitialConditions, errors: SensorErrors, events: Events, log: StepLog
 ) -> Solution:
@@ -100,10 +109,10 @@ def run_paper(
         if int(np.sum(np.asarray(fixes.weight))) >= 3:
             # Position update: the window's first fix, carried from the antenna to the IMU.
             first = int(np.flatnonzero(np.isfinite(np.asarray(fixes.t)))[0])
-            llh = (np.asarray(x)[first] for x in (fixes.lat_rad, fixes.lon_rad, fixes.h_m))
-            r_fix = np.asarray(geodetic_to_ned(*llh, origin))
-            C_nb = np.asarray(dcm_from_rpy(rpy_from_quat(state.q_nb)))
-            lat, lon, h = ned_to_geodetic(jnp.asarray(r_fix - C_nb @ lever), origin)
+            llh = [np.asarray(x)[first] for x in (fixes.lat_rad, fixes.lon_rad, fixes.h_m)]
+            lat, lon, h = _executables.call(
+                "paper_position_reset", _position_reset, *llh, state.q_nb, lever, origin
+            )
             guess = state._replace(lat_rad=lat, lon_rad=lon, h_m=h)
             problem = cal.euler_problem(
                 guess,
