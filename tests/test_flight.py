@@ -1,5 +1,6 @@
 """kind = "flight" processing helpers (pdpas_jax.app._flight, prepare_flight)."""
 
+import dataclasses
 import math
 
 import jax.numpy as jnp
@@ -9,8 +10,9 @@ import pandas as pd
 import pdpas_jax as pj
 from pdpas_jax._core.rotation import quat_from_rpy, rpy_from_quat
 from pdpas_jax._data.gaps import ImuGap
-from pdpas_jax.app._flight import _qmul, body_rotation, flight_noise, gap_growth
+from pdpas_jax.app._flight import _qmul, body_rotation, flight_biases, flight_noise, gap_growth
 from pdpas_jax.app._prepare import flight_events
+from pdpas_jax.app._sensor_model import turn_on_priors
 
 
 def _flight(n=500, rate=100.0, noise=None):
@@ -94,3 +96,28 @@ def test_gap_growth_scales_with_the_gap():
     v = math.hypot(0.2, 9.80665 * 0.05 * 2.0 / 2.0)
     np.testing.assert_allclose(grow["vel_m_s"], v)
     np.testing.assert_allclose(grow["pos_m"], v * 1.0)
+
+
+def test_flight_biases_start_at_the_turn_on_bias_the_drop_states():
+    # NaveGo's ADIS16405 has a 3 deg/s turn-on bias and a 25 deg/h instability: a prior of
+    # ten instabilities (250 deg/h) is 40x too tight and pushed the bias the filter could not
+    # take into the misalignment states, which trade against the attitude (issue 12).
+    d = _flight(noise=dict(gyro_bias_instability_deg_h=25.2, accel_bias_instability_mg=0.2))
+    g, a = math.radians(25.2) / 3600.0, 0.2 * 9.80665e-3
+    default = turn_on_priors(d, g, a)
+    assert math.isclose(default[0], 10.0 * g) and math.isclose(default[1], 3e-3 * 9.80665)
+    raw = {"imu": {"gyro_turn_on_bias_deg_h": -10800.0, "accel_turn_on_bias_mg": 50.0}}
+    stated = dataclasses.replace(d, settings=dataclasses.replace(d.settings, raw=raw))
+    g_on, a_on = turn_on_priors(stated, g, a)
+    assert math.isclose(g_on, math.radians(3.0)) and math.isclose(a_on, 50e-3 * 9.80665)
+    # a record turning from its first sample: no motionless span, biases from the flight fit
+    # with the stated prior
+    turning = stated.imu.copy()
+    turning["dthz"] = 0.3 / 100.0
+    imu = pj.imu_from_drop(dataclasses.replace(stated, imu=turning))
+    noise = dict(gyro_bias_instability_deg_h=25.2, accel_bias_instability_mg=0.2)
+    errors, (sig_g, sig_a), info = flight_biases(imu, None, 0.8, noise, (g_on, a_on))
+    assert "no motionless span" in info["source"]
+    np.testing.assert_allclose(sig_g, g_on)
+    np.testing.assert_allclose(sig_a, a_on)
+    np.testing.assert_allclose(np.asarray(errors.gyro_bias), 0.0)

@@ -245,14 +245,23 @@ def flight_noise(drop: Drop, imu: Imu) -> tuple[Drop, dict]:
 
 
 def flight_biases(
-    imu: Imu, start: HeadingStart, lat_rad: float, noise_settings: dict
+    imu: Imu,
+    start: HeadingStart,
+    lat_rad: float,
+    noise_settings: dict,
+    turn_on: tuple[float, float] | None = None,
 ) -> tuple[SensorErrors, tuple, dict]:
     """Constant gyro bias from a motionless span at the record's start (Earth rate removed with
-    the start attitude), else zero; both triads with their 1-sigma (turn-on priors)."""
+    the start attitude), else zero; both triads with their 1-sigma (turn-on priors: ``turn_on``,
+    ``(gyro rad/s, accel m/s^2)``, where the drop states them, see
+    :func:`_sensor_model.turn_on_priors`; else ten times the bias instability, floored)."""
     g_instab = noise_settings["gyro_bias_instability_deg_h"] * DEG / 3600.0
     a_instab = noise_settings["accel_bias_instability_mg"] * G0 * 1e-3
-    turn_on_g = max(10.0 * g_instab, 30.0 * DEG / 3600.0)
-    turn_on_a = max(10.0 * a_instab, 3e-3 * G0)
+    if turn_on is None:
+        turn_on_g = max(10.0 * g_instab, 30.0 * DEG / 3600.0)
+        turn_on_a = max(10.0 * a_instab, 3e-3 * G0)
+    else:
+        turn_on_g, turn_on_a = turn_on
     t = np.asarray(imu.t)
     span = find_motionless(imu)
     sig_a = np.full(3, turn_on_a)

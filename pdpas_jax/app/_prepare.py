@@ -29,6 +29,7 @@ from ._initial import (
     stationary_errors,
 )
 from ._records import PRE_ROLL_S, slice_imu
+from ._sensor_model import turn_on_priors
 from ._steps import StepLog
 
 
@@ -137,7 +138,12 @@ def prepare_flight(drop: Drop, log: StepLog, *, yaw0_rad: float = 0.0) -> Prepar
         k: getattr(s, k) if getattr(s, k) is not None else d
         for k, d in CONSUMER_MEMS_DEFAULT.as_imu_settings().items()
     }
-    errors, bias_sigma, info = flight_biases(imu, start, float(state.lat_rad), noise)
+    turn_on = turn_on_priors(
+        drop,
+        np.deg2rad(noise["gyro_bias_instability_deg_h"]) / 3600.0,
+        noise["accel_bias_instability_mg"] * 9.80665e-3,
+    )
+    errors, bias_sigma, info = flight_biases(imu, start, float(state.lat_rad), noise, turn_on)
     flight = {
         "alignment": {
             "source": start.source,
