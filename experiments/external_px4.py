@@ -5,8 +5,14 @@ loaded with ``allow_gaps=True`` and processed as it comes (``kind = "flight"``).
 * all GPS: residuals of the smoothed solution against the fixes it fused (horizontal and
   vertical position, velocity);
 * GPS withheld in 10 s windows every 30 s, and in 20 s windows every 60 s: errors against the
-  withheld fixes and the 2-sigma coverage of them (per axis, the solution's sigma and the fix's
-  own combined);
+  withheld fixes and the 2-sigma coverage of them, per axis. The error is solution minus fix,
+  and the solution is tied to the same receiver's fixes on either side of the window, so the
+  receiver's slowly varying error (minutes) is common to both and cancels: it is counted in
+  neither sigma. The solution's side is its sigma without the absolute floor the best method
+  adds for that error (``position_sigma_floor_m`` in the diagnostics, in quadrature), the fix's
+  side its stated sigma times the factor the filter's innovations gave its R
+  (``gps_noise_scale``). The earlier definition (the floored sigma and the stated fix sigma:
+  the common error counted twice) is reported beside it (``coverage_2sigma_stated_pct``);
 * eight first heading hypotheses 45 deg apart (``process_drop(..., yaw0_rad=...)``): the yaw
   spread at the end;
 * NaveGo's synthetic set without its stated alignment (``ini_align`` removed, processed as a
@@ -110,6 +116,7 @@ def run(drop: pj.Drop, withheld=(), yaw0_deg: float = 0.0) -> dict:
     f = r.frames["best"]
     tt = f["t"].to_numpy() - r.drop.epoch
     origin = pj.origin_of(r.drop)
+    diag = r.summary["methods"]["best"]["diagnostics"]
 
     def errors(mask):
         g = gps[mask & (t > tt[0] + 0.2) & (t < tt[-1])]
@@ -131,13 +138,23 @@ def run(drop: pj.Drop, withheld=(), yaw0_deg: float = 0.0) -> dict:
         pds = g["pos_sigma_d_m"].to_numpy() if "pos_sigma_d_m" in g else ps
         fix_sig = np.column_stack([ps, ps, pds])
         e = sol - ned
-        within = np.abs(e) <= 2.0 * np.hypot(sig, fix_sig)
+        # Coverage of solution minus withheld fix (module docstring): the receiver's slowly
+        # varying error is in both (the solution is tied to the neighbouring fixes of the same
+        # receiver), so it is counted in neither: the solution's sigma without the absolute
+        # floor and the fix's fix-to-fix sigma, the stated one scaled as the filter's R was.
+        floor = diag.get("position_sigma_floor_m", 0.0)
+        factor = diag.get("gps_noise_scale", {}).get("position_sigma_factor", 1.0)
+        rel = np.sqrt(np.maximum(sig**2 - floor**2, 0.0))
+        within = np.abs(e) <= 2.0 * np.hypot(rel, factor * fix_sig)
         return {
             "t": gt,
             "horiz": np.hypot(e[:, 0], e[:, 1]),
             "vert": np.abs(e[:, 2]),
             "vel": np.linalg.norm(vel - g[["vn", "ve", "vd"]].to_numpy(), axis=1),
             "within_2sigma": within,
+            # the earlier definition: the floored sigma and the stated fix sigma (the
+            # receiver's correlated error counted twice)
+            "within_2sigma_stated": np.abs(e) <= 2.0 * np.hypot(sig, fix_sig),
         }
 
     return {
@@ -165,6 +182,7 @@ def withheld_stats(res: dict, spans=(), t0: float = 0.0) -> dict:
             "max_vert_m": float(w["vert"][m].max()),
             "rms_horiz_m": rms(w["horiz"][m]),
             "coverage_2sigma_pct": float(100.0 * w["within_2sigma"][m].mean()),
+            "coverage_2sigma_stated_pct": float(100.0 * w["within_2sigma_stated"][m].mean()),
         }
 
     out = stats(np.ones(len(w["t"]), bool))
@@ -239,6 +257,7 @@ def main(argv=None) -> int:
         "noise_model": base["summary"]["noise_model"],
         "imu_gaps": base["summary"]["imu_gaps"],
         "gyro_bias_deg_h": base["summary"]["methods"]["best"]["fitted"]["gyro_bias_deg_h"],
+        "gps_noise_scale": base["summary"]["methods"]["best"]["diagnostics"].get("gps_noise_scale"),
     }
     print("all GPS:", {k: v for k, v in all_gps.items() if not isinstance(v, (dict, list))})
     w10 = windows(t0, t1, 10.0, 30.0)

@@ -84,6 +84,18 @@ def test_dropout_bridged_in_one_solution_and_biases_not_doubled(short):
     assert np.abs(fitted - span).max() < 60.0
 
 
+def test_receiver_sigma_adapted_from_the_innovations(short):
+    # the receiver states eph 0.55 m; its fixes scatter from fix to fix by about a tenth of it
+    # (fused horizontal residual ~0.1 m): the first pass's innovations reject the stated R
+    _, _, base, _, _ = short
+    d = base["summary"]["methods"]["best"]["diagnostics"]
+    scale = d["gps_noise_scale"]
+    assert scale["adapted"] and 0.1 <= scale["position_sigma_factor"] < 0.5
+    assert scale["position_nis_per_dof"] < 0.25
+    # the absolute floor stays the receiver's stated sigma
+    assert abs(d["position_sigma_floor_m"] - 0.55) < 0.05
+
+
 def test_withheld_window_error_and_coverage(short):
     ext, _, _, held, _ = short
     stats = ext.withheld_stats(held)

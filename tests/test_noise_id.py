@@ -18,6 +18,7 @@ from pdpas_jax._estimation.noise_id import (
     estimate_noise,
     find_motionless,
     innovation_scale,
+    measurement_noise_scale,
 )
 
 
@@ -142,3 +143,24 @@ def test_innovation_scale_detects_underestimated_noise():
 
     assert np.median(run(nis_bad)[500:]) == pytest.approx(4.0, rel=0.3)
     assert np.median(run(nis_ok)[500:]) == 1.0
+
+
+@pytest.mark.parametrize("true_scale", [1.0, 0.04, 9.0])
+def test_measurement_noise_scale_finds_a_misstated_r(true_scale):
+    # NIS of 3-row updates with innovations sqrt(true_scale) times the stated sigma (R
+    # dominating the innovation covariance): the stated R kept when right, else the scale found
+    rng = np.random.default_rng(1)
+    m = 800
+    dof = np.full(m, 3)
+    dof[::7] = 0  # fixes without this measurement
+    nis = np.where(dof > 0, true_scale * rng.chisquare(3, m), 0.0)
+    r = measurement_noise_scale(nis, dof)
+    if true_scale == 1.0:
+        assert not r.rejected and r.scale == 1.0
+    else:
+        assert r.rejected and r.scale == pytest.approx(true_scale, rel=0.1)
+    assert r.dof == int(dof.sum())
+    # bounded, and nothing to go on gives the stated R
+    assert measurement_noise_scale(1e-6 * nis, dof).scale == 0.01
+    none = measurement_noise_scale(np.zeros(5), np.zeros(5))
+    assert none.scale == 1.0 and not none.rejected and math.isnan(none.ratio)

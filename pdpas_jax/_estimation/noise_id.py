@@ -43,6 +43,7 @@ __all__ = [
     "estimate_noise",
     "find_motionless",
     "innovation_scale",
+    "measurement_noise_scale",
 ]
 
 DEG = math.pi / 180.0
@@ -309,6 +310,57 @@ def innovation_scale(nis, dof, window: int = 50, z: float = 1.96, max_scale: flo
     high = (s_dof > 0) & (s_nis > _chi2_quantile(s_dof, z))
     ratio = s_nis / jnp.maximum(s_dof, 1.0)
     return jnp.where(high, jnp.clip(ratio, 1.0, max_scale), 1.0)
+
+
+class MeasurementScale(NamedTuple):
+    """Scale of a measurement-noise covariance from a pass's innovations
+    (:func:`measurement_noise_scale`)."""
+
+    scale: float  # factor on R (variance): 1.0 where the test accepts the stated R
+    ratio: float  # sum(nis) / sum(dof) over the updates used (nan without any)
+    dof: int  # measurement rows summed
+    rejected: bool  # the two-sided chi-square test rejected the stated R
+
+
+def measurement_noise_scale(
+    nis, dof, z: float = 3.0, min_scale: float = 0.01, max_scale: float = 100.0
+) -> MeasurementScale:
+    """A constant scale on a measurement's noise covariance R from the normalised innovations
+    of a filter pass over the whole record (Mehra 1970's innovation-based adaptation, reduced
+    to one factor per measurement type).
+
+    With the right R (and the filter's own P), ``sum(nis)`` over the updates is chi-square with
+    ``sum(dof)`` degrees of freedom. Where it lies outside the two-sided ``z``-quantiles
+    (3.0: 0.13 % each side) the stated R is inconsistent with the data and the scale is
+    ``sum(nis) / sum(dof)``, clipped to ``[min_scale, max_scale]``; otherwise 1. Unlike
+    :func:`innovation_scale` (process noise, never lowered) the scale may go below 1: a
+    receiver's stated accuracy is often conservative, and an R several times too large makes the
+    filter average the fixes as if they were that noisy. ``nis / dof`` over-estimates the scale
+    of R by the share of ``H P H^T`` in the innovation covariance, so a scale below 1 is on the
+    conservative side.
+
+    Args:
+        nis: (M,) normalised innovation squared per update (0 where none).
+        dof: (M,) its measurement rows (0: none).
+        z: standard-normal quantile of the two-sided test.
+        min_scale, max_scale: bounds of the scale (variance).
+
+    Returns:
+        :class:`MeasurementScale`.
+    """
+    nis = np.asarray(nis, np.float64)
+    dof = np.asarray(dof, np.float64)
+    use = (dof > 0) & np.isfinite(nis)
+    n_dof = float(dof[use].sum())
+    if n_dof <= 0:
+        return MeasurementScale(1.0, math.nan, 0, False)
+    total = float(nis[use].sum())
+    lo = float(_chi2_quantile(n_dof, -z))
+    hi = float(_chi2_quantile(n_dof, z))
+    ratio = total / n_dof
+    rejected = not lo <= total <= hi
+    scale = float(np.clip(ratio, min_scale, max_scale)) if rejected else 1.0
+    return MeasurementScale(scale, ratio, int(n_dof), rejected)
 
 
 class NisAdapter(NamedTuple):

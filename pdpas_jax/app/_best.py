@@ -21,6 +21,7 @@ from .._estimation.noise import (
     extended_initial_covariance,
     initial_covariance,
 )
+from .._estimation.noise_id import measurement_noise_scale
 from .._estimation.step import DEFAULT_GATE_PROBABILITY
 from . import _executables
 from ._flight import gap_growth, gap_process_noise
@@ -37,8 +38,6 @@ BEST_N_ERROR = 27
 
 
 BEST_DECIMATION = 10
-
-
 
 
 def _filter_fixes(drop: Drop, t_from: float):
@@ -178,7 +177,51 @@ def run_best(
             gate=False,
             decimation=dec,
         )
-    return best_solution(inp, smooth, forward.fix_updates, gate_lifted)
+    fixes, noise_info = adapt_gps_noise(inp.fixes, forward.fix_updates)
+    if fixes is not None:
+        forward, smooth = log.run(
+            "best: EKF + RTS again, GPS noise scaled by its innovations",
+            _run_filter,
+            *args[:3],
+            fixes,
+            *args[4:],
+            gate=not gate_lifted,
+            decimation=dec,
+        )
+    sol = best_solution(inp, smooth, forward.fix_updates, gate_lifted)
+    sol.diagnostics["gps_noise_scale"] = noise_info
+    return sol
+
+
+def adapt_gps_noise(fixes, fix_updates):
+    """The fixes with their sigmas scaled by the first pass's normalised innovations
+    (:func:`pdpas_jax._estimation.noise_id.measurement_noise_scale`, position and velocity
+    apart), or None where the stated sigmas pass the test; and the summary's block.
+
+    A receiver's stated accuracy covers its slowly varying error too, which the filter's
+    white-noise model cannot separate from the trajectory: the innovations show the part that
+    varies from fix to fix, and that is what R must hold. The absolute position sigma stays
+    floored at the stated per-fix sigma (:func:`best_solution`)."""
+    applied = np.asarray(fix_updates.applied)
+    nis = np.where(applied, np.asarray(fix_updates.nis), 0.0)
+    dof = np.where(applied, np.asarray(fix_updates.dof), 0)
+    pos = measurement_noise_scale(nis[:, 0], dof[:, 0])
+    vel = measurement_noise_scale(nis[:, 1], dof[:, 1])
+    info = {
+        "source": "normalised innovations of a first pass (two-sided chi-square test, 3 sigma)",
+        "position_sigma_factor": float(np.sqrt(pos.scale)),
+        "velocity_sigma_factor": float(np.sqrt(vel.scale)),
+        "position_nis_per_dof": pos.ratio,
+        "velocity_nis_per_dof": vel.ratio,
+        "adapted": bool(pos.rejected or vel.rejected),
+    }
+    if not info["adapted"]:
+        return None, info
+    scaled = fixes._replace(
+        pos_sigma_m=jnp.asarray(fixes.pos_sigma_m) * np.sqrt(pos.scale),
+        vel_sigma_m_s=jnp.asarray(fixes.vel_sigma_m_s) * np.sqrt(vel.scale),
+    )
+    return scaled, info
 
 
 def best_solution(inp: BestInputs, smooth, fix_updates, gate_lifted: bool) -> Solution:
@@ -244,6 +287,7 @@ def best_solution(inp: BestInputs, smooth, fix_updates, gate_lifted: bool) -> So
         "gps_rejected_by_gate": int(rej.any(axis=1).sum()),
         "noise_model": "drop.toml [imu] priors" if inp.stated else "default tactical-MEMS priors",
         "gate_lifted": gate_lifted,
+        "position_sigma_floor_m": floor,
     }
     return Solution("best", smooth.nav, sigma, fitted, diagnostics)
 
@@ -283,7 +327,20 @@ def run_best_flight(drop, imu, ic, errors, bias_sigma, events, log, gaps) -> Sol
             decimation=dec,
             extra=jnp.asarray(extra),
         )
+    fixes, noise_info = adapt_gps_noise(inp.fixes, forward.fix_updates)
+    if fixes is not None:
+        forward, smooth = log.run(
+            "best: EKF + RTS again, GPS noise scaled by its innovations",
+            _filter_and_smooth_jit,
+            *args[:3],
+            fixes,
+            *args[4:],
+            gate=not gate_lifted,
+            decimation=dec,
+            extra=jnp.asarray(extra),
+        )
     sol = best_solution(inp, smooth, forward.fix_updates, gate_lifted)
+    sol.diagnostics["gps_noise_scale"] = noise_info
     sol.diagnostics["bridged_gaps"] = [
         {
             "t_start": g.t_start + drop.epoch,
