@@ -16,7 +16,10 @@ Three sources, in this order of preference (the result says which was used, term
    the GPS updates, summed over a window, is chi-square with the summed degrees of freedom when
    the noise model is right; a sum far above that says the process noise is too small (flight
    vibration is much larger than the bench noise of a motionless span), and its ratio to the
-   expected value is the scale factor to apply to the process noise.
+   expected value is the scale factor to apply to the process noise. For the GPS measurement
+   noise, :func:`measurement_noise_scale` tests the NIS of a whole pass against its chi-square
+   band and gives one bounded scale on R (the best method lowers a receiver's conservative
+   stated sigma with it).
 
 Motionless spans are found by :func:`find_motionless`: windows whose gyro and accelerometer
 scatter and gyro mean are small and whose mean specific force is gravity's.

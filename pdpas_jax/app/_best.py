@@ -194,9 +194,10 @@ def run_best(
 
 
 def adapt_gps_noise(fixes, fix_updates):
-    """The fixes with their sigmas scaled by the first pass's normalised innovations
+    """The fixes with their sigmas scaled down by the first pass's normalised innovations
     (:func:`pdpas_jax._estimation.noise_id.measurement_noise_scale`, position and velocity
-    apart), or None where the stated sigmas pass the test; and the summary's block.
+    apart), or None where the stated sigmas pass the test or look too small; and the
+    summary's block.
 
     A receiver's stated accuracy covers its slowly varying error too, which the filter's
     white-noise model cannot separate from the trajectory: the innovations show the part that
@@ -205,15 +206,18 @@ def adapt_gps_noise(fixes, fix_updates):
     applied = np.asarray(fix_updates.applied)
     nis = np.where(applied, np.asarray(fix_updates.nis), 0.0)
     dof = np.where(applied, np.asarray(fix_updates.dof), 0)
-    pos = measurement_noise_scale(nis[:, 0], dof[:, 0])
-    vel = measurement_noise_scale(nis[:, 1], dof[:, 1])
+    # Lowered only: ``S = H P H^T + R`` with ``H P H^T >= 0``, so innovations far inside ``S``
+    # can only mean R is too large; innovations far outside it may as well be a process model
+    # too quiet (raising R there would throw good fixes away; the gate handles outliers).
+    pos = measurement_noise_scale(nis[:, 0], dof[:, 0], max_scale=1.0)
+    vel = measurement_noise_scale(nis[:, 1], dof[:, 1], max_scale=1.0)
     info = {
         "source": "normalised innovations of a first pass (two-sided chi-square test, 3 sigma)",
         "position_sigma_factor": float(np.sqrt(pos.scale)),
         "velocity_sigma_factor": float(np.sqrt(vel.scale)),
         "position_nis_per_dof": pos.ratio,
         "velocity_nis_per_dof": vel.ratio,
-        "adapted": bool(pos.rejected or vel.rejected),
+        "adapted": bool(pos.scale < 1.0 or vel.scale < 1.0),
     }
     if not info["adapted"]:
         return None, info
