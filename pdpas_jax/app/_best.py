@@ -177,7 +177,13 @@ def run_best(
             gate=False,
             decimation=dec,
         )
-    fixes, noise_info = adapt_gps_noise(inp.fixes, forward.fix_updates)
+    # Flights only for now: a campaign's batched drops (_campaign) run one pass, and a drop
+    # must give the same solution alone and in a campaign.
+    fixes, noise_info = (
+        adapt_gps_noise(inp.fixes, forward.fix_updates)
+        if drop.settings.kind == "flight"
+        else (None, None)
+    )
     if fixes is not None:
         forward, smooth = log.run(
             "best: EKF + RTS again, GPS noise scaled by its innovations",
@@ -189,7 +195,8 @@ def run_best(
             decimation=dec,
         )
     sol = best_solution(inp, smooth, forward.fix_updates, gate_lifted)
-    sol.diagnostics["gps_noise_scale"] = noise_info
+    if noise_info is not None:
+        sol.diagnostics["gps_noise_scale"] = noise_info
     return sol
 
 
