@@ -142,7 +142,7 @@ def run(drop: pj.Drop, withheld=(), yaw0_deg: float = 0.0) -> dict:
         # varying error is in both (the solution is tied to the neighbouring fixes of the same
         # receiver), so it is counted in neither: the solution's sigma without the absolute
         # floor and the fix's fix-to-fix sigma, the stated one scaled as the filter's R was.
-        floor = diag.get("position_sigma_floor_m", 0.0)
+        floor = np.asarray(diag.get("position_sigma_floor_m", 0.0), np.float64)  # (3,) n, e, d
         factor = diag.get("gps_noise_scale", {}).get("position_sigma_factor", 1.0)
         rel = np.sqrt(np.maximum(sig**2 - floor**2, 0.0))
         within = np.abs(e) <= 2.0 * np.hypot(rel, factor * fix_sig)

@@ -92,8 +92,8 @@ def test_receiver_sigma_adapted_from_the_innovations(short):
     scale = d["gps_noise_scale"]
     assert scale["adapted"] and 0.1 <= scale["position_sigma_factor"] < 0.5
     assert scale["position_nis_per_dof"] < 0.25
-    # the absolute floor stays the receiver's stated sigma
-    assert abs(d["position_sigma_floor_m"] - 0.55) < 0.05
+    # the absolute floor stays the receiver's stated sigma (n, e, d: no run-in splits it)
+    np.testing.assert_allclose(d["position_sigma_floor_m"], 0.55, atol=0.05)
 
 
 def test_withheld_window_error_and_coverage(short):

@@ -345,7 +345,7 @@ def best_solution(inp: BestInputs, smooth, fix_updates, gate_lifted: bool) -> So
         "gps_rejected_by_gate": int(rej.any(axis=1).sum()),
         "noise_model": "drop.toml [imu] priors" if inp.stated else "default tactical-MEMS priors",
         "gate_lifted": gate_lifted,
-        "position_sigma_floor_m": floor,
+        "position_sigma_floor_m": np.asarray(floor, np.float64).tolist(),  # n, e, d
     }
     if inp.start is not None:
         diagnostics["start"] = inp.start
