@@ -196,6 +196,41 @@ def gate_failed(fixes, rejected) -> bool:
     return bool(offered.any() and rejected[offered].mean() > GATE_FAILURE_FRACTION)
 
 
+def _passes(log: StepLog, label: str, run, args: tuple, dec: int, *, adapt: bool, **kw):
+    """The best method's passes of the filter and smoother ``run`` over ``args`` (the
+    positional arguments of :func:`_filter_and_smooth`; ``kw``: further ones, e.g. ``extra``).
+
+    Recovery: a coast that drifted further than the covariance admits makes the chi-square
+    gate reject every fix after the outage, and the filter never recovers; when most fixes are
+    rejected the run is repeated without the gate (and says so in the summary). With ``adapt``,
+    the receiver's noise is then scaled by the first pass's normalised innovations
+    (:func:`adapt_gps_noise`) and the run repeated with the scaled fixes.
+
+    Returns:
+        ``(forward, smooth, gate_lifted, noise_info)`` (``noise_info`` None without a re-run).
+    """
+    fixes0 = args[3]
+    forward, smooth = log.run(label, run, *args, decimation=dec, **kw)
+    gate_lifted = gate_failed(fixes0, forward.fix_updates.rejected)
+    if gate_lifted:
+        forward, smooth = log.run(
+            "best: EKF + RTS again without the gate", run, *args, gate=False, decimation=dec, **kw
+        )
+    fixes, noise_info = adapt_gps_noise(fixes0, forward.fix_updates) if adapt else (None, None)
+    if fixes is not None:
+        forward, smooth = log.run(
+            "best: EKF + RTS again, GPS noise scaled by its innovations",
+            run,
+            *args[:3],
+            fixes,
+            *args[4:],
+            gate=not gate_lifted,
+            decimation=dec,
+            **kw,
+        )
+    return forward, smooth, gate_lifted, noise_info
+
+
 def run_best(
     drop: Drop,
     imu: Imu,
@@ -210,38 +245,16 @@ def run_best(
     inp = best_inputs(drop, imu, ic, errors, bias_sigma, events)
     args = (inp.initial, inp.cov0, inp.imu, inp.fixes, inp.noise, inp.lever, inp.errors)
     dec = max_decimation(inp.imu.t[: inp.n], inp.fixes.t, BEST_DECIMATION)
-    forward, smooth = log.run(
-        "best: EKF forward + RTS smoother", _run_filter, *args, decimation=dec
-    )
-    # Recovery: a coast that drifted further than the covariance admits makes the chi-square
-    # gate reject every fix after the outage, and the filter never recovers. When most fixes
-    # are rejected the run is repeated without the gate (and says so in the summary).
-    gate_lifted = gate_failed(inp.fixes, forward.fix_updates.rejected)
-    if gate_lifted:
-        forward, smooth = log.run(
-            "best: EKF + RTS again without the gate",
-            _run_filter,
-            *args,
-            gate=False,
-            decimation=dec,
-        )
     # Flights only for now: a campaign's batched drops (_campaign) run one pass, and a drop
     # must give the same solution alone and in a campaign.
-    fixes, noise_info = (
-        adapt_gps_noise(inp.fixes, forward.fix_updates)
-        if drop.settings.kind == "flight"
-        else (None, None)
+    forward, smooth, gate_lifted, noise_info = _passes(
+        log,
+        "best: EKF forward + RTS smoother",
+        _run_filter,
+        args,
+        dec,
+        adapt=drop.settings.kind == "flight",
     )
-    if fixes is not None:
-        forward, smooth = log.run(
-            "best: EKF + RTS again, GPS noise scaled by its innovations",
-            _run_filter,
-            *args[:3],
-            fixes,
-            *args[4:],
-            gate=not gate_lifted,
-            decimation=dec,
-        )
     sol = best_solution(inp, smooth, forward.fix_updates, gate_lifted)
     if noise_info is not None:
         sol.diagnostics["gps_noise_scale"] = noise_info
@@ -370,35 +383,15 @@ def run_best_flight(drop, imu, ic, errors, bias_sigma, events, log, gaps) -> Sol
     extra = gap_process_noise(np.asarray(inp.imu.t), bridged, int(inp.cov0.shape[0]))
     args = (inp.initial, inp.cov0, inp.imu, inp.fixes, inp.noise, inp.lever, inp.errors)
     dec = max_decimation(inp.imu.t[: inp.n], inp.fixes.t, BEST_DECIMATION)
-    forward, smooth = log.run(
+    forward, smooth, gate_lifted, noise_info = _passes(
+        log,
         "best: EKF forward + RTS smoother (across bridged IMU gaps)",
         _filter_and_smooth_jit,
-        *args,
-        decimation=dec,
+        args,
+        dec,
+        adapt=True,
         extra=jnp.asarray(extra),
     )
-    gate_lifted = gate_failed(inp.fixes, forward.fix_updates.rejected)
-    if gate_lifted:
-        forward, smooth = log.run(
-            "best: EKF + RTS again without the gate",
-            _filter_and_smooth_jit,
-            *args,
-            gate=False,
-            decimation=dec,
-            extra=jnp.asarray(extra),
-        )
-    fixes, noise_info = adapt_gps_noise(inp.fixes, forward.fix_updates)
-    if fixes is not None:
-        forward, smooth = log.run(
-            "best: EKF + RTS again, GPS noise scaled by its innovations",
-            _filter_and_smooth_jit,
-            *args[:3],
-            fixes,
-            *args[4:],
-            gate=not gate_lifted,
-            decimation=dec,
-            extra=jnp.asarray(extra),
-        )
     sol = best_solution(inp, smooth, forward.fix_updates, gate_lifted)
     sol.diagnostics["gps_noise_scale"] = noise_info
     sol.diagnostics["bridged_gaps"] = [
