@@ -25,7 +25,7 @@ from .._estimation.noise_id import measurement_noise_scale
 from .._estimation.step import DEFAULT_GATE_PROBABILITY
 from . import _executables
 from ._flight import gap_growth, gap_process_noise
-from ._initial import InitialConditions, runin_start
+from ._initial import InitialConditions, runin_start, state_record
 from ._records import FIX_BUCKET, Solution, pad_imu, trim
 from ._sensor_model import noise_spec, sensor_prior
 from ._steps import StepLog
@@ -144,15 +144,7 @@ def best_inputs(
         gyro_bias=jnp.asarray(errors.gyro_bias), accel_bias=jnp.asarray(errors.accel_bias)
     )
     padded, n = pad_imu(imu)
-    start = {
-        "source": ic.source,
-        "t": float(ic.state.t) + drop.epoch,
-        "lat_deg": float(np.rad2deg(ic.state.lat_rad)),
-        "lon_deg": float(np.rad2deg(ic.state.lon_rad)),
-        "h_m": float(ic.state.h_m),
-        "v_n_m_s": np.asarray(ic.state.v_n).tolist(),
-        "pos_sigma_m": list(ic.sigma["pos_m"]),
-    }
+    start = {**state_record(ic, drop.epoch), "pos_sigma_m": list(ic.sigma["pos_m"])}
     if ic.runin is not None:
         r = ic.runin
         start["runin"] = {

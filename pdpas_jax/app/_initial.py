@@ -72,6 +72,19 @@ def aircraft_initial_conditions(
     return InitialConditions(state, sigma, "1553 bus; rigging roll/pitch: " + rig, runin)
 
 
+def state_record(ic: InitialConditions, epoch: float) -> dict:
+    """The start state of ``ic`` for summary.json: its source, time on the drop's clock
+    (``epoch`` added), geodetic position (deg, m) and NED velocity (m/s)."""
+    return {
+        "source": ic.source,
+        "t": float(ic.state.t) + epoch,
+        "lat_deg": float(np.rad2deg(ic.state.lat_rad)),
+        "lon_deg": float(np.rad2deg(ic.state.lon_rad)),
+        "h_m": float(ic.state.h_m),
+        "v_n_m_s": np.asarray(ic.state.v_n).tolist(),
+    }
+
+
 def runin_start(ic: InitialConditions) -> InitialConditions:
     """The initial conditions with the antenna position of the whole run-in (1553 bus and the
     re-broadcast fixes blended, :func:`calibration.runin_antenna`) in place of the one bus

@@ -56,6 +56,7 @@ from ._figures import write_figures
 from ._fit import run_fit
 from ._flight import flight_noise, gap_mask
 from ._geojson import track_geojson
+from ._initial import state_record
 from ._memory import check_memory
 from ._paper import run_paper
 from ._paths import OutputSet, retarget_report
@@ -204,13 +205,8 @@ def finish_drop(drop: Drop, prep: Prepared, solutions: dict, log: StepLog) -> Pr
             for k, v in events.as_dict().items()
         },
         "initial_conditions": {
-            "source": ic.source,
+            **state_record(ic, drop.epoch),
             "sigma": ic.sigma,
-            "t": float(ic.state.t) + drop.epoch,
-            "lat_deg": float(np.rad2deg(ic.state.lat_rad)),
-            "lon_deg": float(np.rad2deg(ic.state.lon_rad)),
-            "h_m": float(ic.state.h_m),
-            "v_n_m_s": np.asarray(ic.state.v_n).tolist(),
             "rpy_deg": np.rad2deg(np.asarray(rpy_from_quat(ic.state.q_nb))).tolist(),
         },
         "stationary_calibration": prep.stationary,
