@@ -36,6 +36,7 @@ import pdpas_jax as pj
 
 from ._covariance import Uncertainty, gauss_newton_uncertainty
 from ._lm import LMConfig, levenberg_marquardt
+from ._programs import run_program
 
 DEG = np.pi / 180.0
 
@@ -84,6 +85,13 @@ class EulerFit(NamedTuple):
     cost: Array  # () 0.5 |whitened residuals|^2, prior included
 
 
+@jax.jit
+def _velocity_fixes(fixes: pj.GpsFixes) -> pj.TangentFixes:
+    """``pj.tangent_fixes(fixes, None)`` as one program (selections only: the same numbers as
+    its eager operations, which a fresh process would otherwise trace and load one by one)."""
+    return pj.tangent_fixes(fixes, None)
+
+
 def euler_problem(
     initial: pj.NavState,
     imu: pj.Imu,
@@ -127,7 +135,7 @@ def euler_problem(
         initial,
         imu,
         errors,
-        pj.tangent_fixes(fixes, None),
+        run_program("velocity_fixes", _velocity_fixes, fixes),
         jnp.asarray(lever_arm_b, jnp.float64),
         jnp.asarray(prior, jnp.float64),
     )

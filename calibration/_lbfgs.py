@@ -22,7 +22,6 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-import optax
 from jax import Array
 
 from ._error_model import model_jacobian
@@ -102,6 +101,8 @@ def solve_joint_lbfgs(
     def cost(z):
         r = residual(x0 + D * z)
         return 0.5 * jnp.sum(r * r)
+
+    import optax  # here, not with the module: every `pdpas` command imports calibration
 
     opt = optax.lbfgs(
         memory_size=lbfgs.memory_size,

@@ -147,11 +147,26 @@ from ._estimation.yaw_gsf import GsfNoise as GsfNoise
 from ._estimation.yaw_gsf import GsfResult as GsfResult
 from ._estimation.yaw_gsf import yaw_converged as yaw_converged
 from ._estimation.yaw_gsf import yaw_gsf as yaw_gsf
-from ._sim import IMU_PRESETS as IMU_PRESETS
-from ._sim import BusModel as BusModel
-from ._sim import GpsModel as GpsModel
-from ._sim import ImuSpec as ImuSpec
-from ._sim import SimResult as SimResult
-from ._sim import simulate_batch as simulate_batch
-from ._sim import simulate_drop as simulate_drop
 from ._version import __version__ as __version__
+
+#: The simulator's public names, imported on first use: the simulator pulls in scipy.signal and
+#: scipy.interpolate (over a second of every process's start) and only ``pdpas simulate``,
+#: ``demo``, ``montecarlo`` and the studies use it.
+_SIM_NAMES = frozenset(
+    {"IMU_PRESETS", "BusModel", "GpsModel", "ImuSpec", "SimResult", "simulate_batch",
+     "simulate_drop"}
+)  # fmt: skip
+
+
+def __getattr__(name: str):
+    if name in _SIM_NAMES:
+        from . import _sim
+
+        value = getattr(_sim, name)
+        globals()[name] = value  # later look-ups skip this function
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | _SIM_NAMES)

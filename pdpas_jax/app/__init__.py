@@ -3,43 +3,67 @@
 Processing methods (the paper's chain and the best method), campaigns and Monte Carlo studies,
 the real-time estimator, error analysis, reports and the ``pdpas`` command line. This layer may
 import ``pdpas_jax``'s lower layers and ``calibration``; nothing below imports it.
+
+Every name is imported on first use (module ``__getattr__``): ``pdpas process`` does not pay
+for the campaign, Monte Carlo, real-time or calibration machinery (and what they import:
+Matplotlib for campaign reports, the simulator) at start-up.
 """
 
-from ._best import best_inputs as best_inputs
-from ._best import run_best as run_best
-from ._cache import enable_compilation_cache as enable_compilation_cache
-from ._calibrate import calibrate_unit as calibrate_unit
-from ._campaign import CampaignResult as CampaignResult
-from ._campaign import process_campaign as process_campaign
-from ._campaign import request_cpu_devices as request_cpu_devices
-from ._cli import main as main
-from ._coords import Target as Target
-from ._coords import add_projected_columns as add_projected_columns
-from ._coords import resolve_target as resolve_target
-from ._coords import utm_crs as utm_crs
-from ._impact import impact_point as impact_point
-from ._impact import impact_statistics as impact_statistics
-from ._initial import InitialConditions as InitialConditions
-from ._kml import write_kml as write_kml
-from ._paper import run_paper as run_paper
-from ._performance import parachute_performance as parachute_performance
-from ._pipeline import ProcessResult as ProcessResult
-from ._pipeline import finish_drop as finish_drop
-from ._pipeline import process_drop as process_drop
-from ._pipeline import write_outputs as write_outputs
-from ._prepare import Prepared as Prepared
-from ._prepare import prepare_drop as prepare_drop
-from ._realtime import RealtimeEstimator as RealtimeEstimator
-from ._realtime import RealtimeOutput as RealtimeOutput
-from ._realtime import chunks_by_time as chunks_by_time
-from ._realtime import compilations as realtime_compilations  # noqa: F401 (public alias)
-from ._realtime import replay as replay
-from ._realtime import replay_inputs as replay_inputs
-from ._refit import refit_drop as refit_drop
-from ._steps import StepLog as StepLog
-from ._unit import UnitCalibration as UnitCalibration
-from ._unit import apply_calibration as apply_calibration
-from ._unit import load_unit as load_unit
-from ._unit import unit_corrections as unit_corrections
-from ._unit import unit_toml as unit_toml
-from ._unit import write_unit as write_unit
+import importlib
+
+#: public name -> (module of this package, its name there)
+_NAMES: dict[str, tuple[str, str]] = {
+    "best_inputs": ("_best", "best_inputs"),
+    "run_best": ("_best", "run_best"),
+    "enable_compilation_cache": ("_cache", "enable_compilation_cache"),
+    "calibrate_unit": ("_calibrate", "calibrate_unit"),
+    "CampaignResult": ("_campaign", "CampaignResult"),
+    "process_campaign": ("_campaign", "process_campaign"),
+    "request_cpu_devices": ("_campaign", "request_cpu_devices"),
+    "main": ("_cli", "main"),
+    "Target": ("_coords", "Target"),
+    "add_projected_columns": ("_coords", "add_projected_columns"),
+    "resolve_target": ("_coords", "resolve_target"),
+    "utm_crs": ("_coords", "utm_crs"),
+    "impact_point": ("_impact", "impact_point"),
+    "impact_statistics": ("_impact", "impact_statistics"),
+    "InitialConditions": ("_initial", "InitialConditions"),
+    "write_kml": ("_kml", "write_kml"),
+    "run_paper": ("_paper", "run_paper"),
+    "parachute_performance": ("_performance", "parachute_performance"),
+    "ProcessResult": ("_pipeline", "ProcessResult"),
+    "finish_drop": ("_pipeline", "finish_drop"),
+    "process_drop": ("_pipeline", "process_drop"),
+    "write_outputs": ("_pipeline", "write_outputs"),
+    "Prepared": ("_prepare", "Prepared"),
+    "prepare_drop": ("_prepare", "prepare_drop"),
+    "RealtimeEstimator": ("_realtime", "RealtimeEstimator"),
+    "RealtimeOutput": ("_realtime", "RealtimeOutput"),
+    "chunks_by_time": ("_realtime", "chunks_by_time"),
+    "realtime_compilations": ("_realtime", "compilations"),
+    "replay": ("_realtime", "replay"),
+    "replay_inputs": ("_realtime", "replay_inputs"),
+    "refit_drop": ("_refit", "refit_drop"),
+    "StepLog": ("_steps", "StepLog"),
+    "UnitCalibration": ("_unit", "UnitCalibration"),
+    "apply_calibration": ("_unit", "apply_calibration"),
+    "load_unit": ("_unit", "load_unit"),
+    "unit_corrections": ("_unit", "unit_corrections"),
+    "unit_toml": ("_unit", "unit_toml"),
+    "write_unit": ("_unit", "write_unit"),
+}
+
+__all__ = sorted(_NAMES)
+
+
+def __getattr__(name: str):
+    if name in _NAMES:
+        module, attr = _NAMES[name]
+        value = getattr(importlib.import_module(f"{__name__}.{module}"), attr)
+        globals()[name] = value  # later look-ups skip this function
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_NAMES))

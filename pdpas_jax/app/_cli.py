@@ -11,7 +11,7 @@ import time
 import warnings
 from collections.abc import Callable, Sequence
 
-from .. import __version__
+from .._version import __version__
 
 EXIT_USER_ERROR = 2
 

@@ -25,6 +25,7 @@ import hashlib
 import os
 import pickle
 import threading
+import time
 from pathlib import Path
 
 import jax
@@ -39,6 +40,7 @@ _lock = threading.Lock()
 _loaded: dict[str, object] = {}  # key -> jax.stages.Compiled (this process)
 _source_hash: str | None = None
 _counts = {"loaded": 0, "compiled": 0, "memory": 0}
+_seconds = {"load": 0.0, "compile": 0.0}  # wall seconds loading / compiling executables
 
 
 def source_hash() -> str:
@@ -146,7 +148,9 @@ def call(name: str, jitted, *args, **static):
     path = folder / f"{name}-{key}{_SUFFIX}"
     if path.exists():
         try:
+            t0 = time.perf_counter()
             compiled = _load(path)
+            _seconds["load"] += time.perf_counter() - t0
             out = jax.block_until_ready(compiled(*args))  # errors surface here, not later
             _counts["loaded"] += 1
         except Exception as e:  # truncated, corrupt or foreign entry: compile instead
@@ -161,8 +165,10 @@ def call(name: str, jitted, *args, **static):
     # that was itself loaded from a serialized entry does not serialize completely (loading
     # it again fails with "Function ... not found"). This costs one full compilation after
     # an edit of the package, which a new set of entries needs anyway.
+    t0 = time.perf_counter()
     with _persistent_cache_bypassed():
         compiled = jitted.lower(*args, **static).compile()
+    _seconds["compile"] += time.perf_counter() - t0
     _counts["compiled"] += 1
     try:
         _store(path, compiled)
@@ -178,4 +184,17 @@ def executable_counts() -> dict:
     return dict(_counts)
 
 
-__all__ = ["CacheWarning", "call", "executable_counts", "program_key", "source_hash"]
+def executable_seconds() -> float:
+    """Wall seconds this process spent loading stored executables and compiling new ones
+    (a one-time cost per program and process, not a cost of the call)."""
+    return _seconds["load"] + _seconds["compile"]
+
+
+__all__ = [
+    "CacheWarning",
+    "call",
+    "executable_counts",
+    "executable_seconds",
+    "program_key",
+    "source_hash",
+]

@@ -14,12 +14,14 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import jax
 import numpy as np
 import pandas as pd
-from matplotlib.figure import Figure
+
+if TYPE_CHECKING:  # imported where a figure is made (see `_plotting`)
+    from matplotlib.figure import Figure
 
 from .._core.earth import geodetic_to_ned
 from ._analysis import QUANTITIES, SIGMA_COLUMNS
@@ -230,6 +232,8 @@ def _velocity_figure(ctx, solutions, a, b, title, path) -> Path:
 
 def _position_figure(ctx, solutions, path) -> Path:
     size = (13.0, 8.5)
+    from matplotlib.figure import Figure
+
     fig = Figure(figsize=size)
     gs = fig.add_gridspec(3, 2, width_ratios=(1.5, 1.0), **grid_box(size, wspace=0.2))
     axes = [fig.add_subplot(gs[0, 0])]
@@ -483,6 +487,8 @@ def descent_plan_figure(
     if w is None or len(w) < 2:
         return None
     size = (8.5, 8.5)
+    from matplotlib.figure import Figure
+
     fig = Figure(figsize=size)
     ax = fig.add_subplot(1, 1, 1)
     fig.subplots_adjust(**{k: v for k, v in grid_box(size).items() if "space" not in k})

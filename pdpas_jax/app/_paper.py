@@ -99,7 +99,7 @@ def run_paper(
     starts = range(k_a, min(k_stop, t.size - 1) - width + 1, width)
     n_fix = int(np.ceil(EULER_WINDOW_S * 10.0)) + 2  # padded fix count
     origin = origin_of(drop)
-    t0 = time.perf_counter()
+    t0, load0 = time.perf_counter(), _executables.executable_seconds()
     state = _state_at(traj, k_a)
     pieces = [jax.tree.map(lambda x: x[:k_a], traj)]  # trim gives host arrays
     for k in starts:
@@ -146,15 +146,15 @@ def run_paper(
     tail, n_tail = pad_imu(jax.tree.map(lambda x: x[k_end:], imu), length=int(padded.t.shape[0]))
     pieces.append(trim(mechanize(state, tail, errors), n_tail))
     traj = jax.tree.map(lambda *xs: np.concatenate(xs), *pieces)
-    log.steps.append(
-        {
-            "step": f"paper: {len(fits)} Euler-IC re-fits every {EULER_WINDOW_S:g} s",
-            "seconds": round(time.perf_counter() - t0, 4),
-        }
-    )
-    if log.progress:
-        log.progress(
-            f"  {'paper: Euler-IC re-fits (' + str(len(fits)) + ')':<46s} "
-            f"{time.perf_counter() - t0:7.2f} s"
-        )
+    # The programs' one-time loading (or compiling) in this process is logged as its own step:
+    # a re-fit, once they are loaded, takes milliseconds.
+    load_s = _executables.executable_seconds() - load0
+    fit_s = time.perf_counter() - t0 - load_s
+    for step, seconds in (
+        ("paper: re-fit programs loaded or compiled", load_s),
+        (f"paper: Euler-IC re-fits ({len(fits)})", fit_s),
+    ):
+        log.steps.append({"step": step, "seconds": round(seconds, 4)})
+        if log.progress:
+            log.progress(f"  {step:<46s} {seconds:7.2f} s")
     return Solution("paper", traj, None, {"euler_fits": fits}, {})

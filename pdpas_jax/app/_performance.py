@@ -29,7 +29,6 @@ import math
 
 import numpy as np
 import pandas as pd
-from scipy.signal import butter, sosfiltfilt
 
 from .._core.state import Imu
 from .._data.drop import Drop
@@ -128,6 +127,9 @@ def filtered_specific_force(
     Returns:
         (N,) the filtered magnitude, g (``G0`` = 9.80665 m/s^2).
     """
+    # scipy.signal is imported here, not with the module: its import takes over a second
+    from scipy.signal import butter, sosfiltfilt
+
     fs = 1.0 / float(np.median(np.diff(t)))
     if cutoff_hz < 0.5 * fs and len(t) > 30:
         sos = butter(4, cutoff_hz, fs=fs, output="sos")

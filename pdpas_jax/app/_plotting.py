@@ -2,18 +2,20 @@
 styles, series decimated to what a screen shows, a new figure and its one way to disk.
 
 Matplotlib is used through `matplotlib.figure.Figure` objects only (no pyplot, no global state,
-no backend switch): ``Figure.savefig`` renders PNG with Agg.
+no backend switch): ``Figure.savefig`` renders PNG with Agg. It is imported where a figure is
+made, not with this module: the constants here are read by commands that draw nothing, and
+Matplotlib's import costs most of a second.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from matplotlib.figure import Figure
-from matplotlib.ticker import MaxNLocator
-from matplotlib.transforms import Bbox
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 __all__ = [
     "DPI",
@@ -108,6 +110,8 @@ def new_figure(
 ) -> tuple[Figure, np.ndarray]:
     """A figure of ``size`` inches with an (nrows, ncols) array of axes in fixed margins
     (`grid_box`); ``hspace`` / ``wspace`` are fractions of the mean axes height / width."""
+    from matplotlib.figure import Figure
+
     fig = Figure(figsize=size)
     axes = fig.subplots(
         nrows, ncols, sharex=sharex, squeeze=False, gridspec_kw=grid_box(size, hspace, wspace)
@@ -155,6 +159,8 @@ class FigurePool:
 def _empty(fig: Figure) -> None:
     """Remove what was drawn on ``fig`` and reset what `Axes.clear` resets for it (data limits,
     autoscaling, labels, title, prop cycle), keeping the axes and their tick objects."""
+    from matplotlib.transforms import Bbox
+
     for leg in list(fig.legends):
         leg.remove()
     if fig._suptitle is not None:
@@ -179,6 +185,8 @@ def _empty(fig: Figure) -> None:
 def few_ticks(ax) -> None:
     """At most 8 major ticks on x and 5 on y: enough to read a panel, and each tick costs
     several artists to create and draw."""
+    from matplotlib.ticker import MaxNLocator
+
     ax.xaxis.set_major_locator(MaxNLocator(8))
     ax.yaxis.set_major_locator(MaxNLocator(5))
 
