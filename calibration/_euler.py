@@ -120,8 +120,8 @@ def euler_problem(
     initial = initial._replace(t=jnp.asarray(imu.t[0], jnp.float64))
     pj.validate_inputs(initial, imu)
     errors = pj.SensorErrors.zeros() if errors is None else errors
-    w = np.asarray(fixes.weight)
-    t_fix = np.asarray(fixes.t)[w > 0]
+    t_fix = np.asarray(fixes.t)
+    t_fix = t_fix[np.isfinite(t_fix)]  # the fixes with weight 1 (no JAX operation)
     t_imu = np.asarray(imu.t)
     if t_fix.size and (t_fix[0] < t_imu[0] or t_fix[-1] > t_imu[-1]):
         raise ValueError(

@@ -33,6 +33,7 @@ from _common import print_table, target, write_results  # noqa: E402
 REPO = Path(__file__).resolve().parents[1]
 STEP = re.compile(r"^\s+(\S.*?)\s{2,}(\d+\.\d+) s\s*$")
 REFITS = re.compile(r"Euler-IC re-fits \((\d+)\)")
+REFIT_PROGRAMS = "paper: re-fit programs loaded or compiled"
 
 
 def pdpas_command() -> list[str]:
@@ -48,6 +49,7 @@ def run_cli(args: list[str], cache: Path | None, stats_file: Path) -> dict:
     env = {**os.environ, "PYTHONPATH": str(REPO), "PDPAS_COMPILE_STATS": str(stats_file)}
     env["PDPAS_CACHE_DIR"] = str(cache) if cache is not None else "off"
     stats_file.unlink(missing_ok=True)
+    load = os.getloadavg()  # the machine's load when the run starts (1, 5, 15 min)
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     p = subprocess.run(
@@ -60,10 +62,13 @@ def run_cli(args: list[str], cache: Path | None, stats_file: Path) -> dict:
         raise RuntimeError(f"pdpas {' '.join(args)} exited {p.returncode}:\n{p.stderr[-3000:]}")
     steps = []
     refits = None
+    programs_s = None
     for line in p.stdout.splitlines():
         m = STEP.match(line)
         if m:
             steps.append({"step": m.group(1).strip(), "seconds": float(m.group(2))})
+            if m.group(1).strip() == REFIT_PROGRAMS:
+                programs_s = float(m.group(2))
             r = REFITS.search(line)
             if r:
                 n = int(r.group(1))
@@ -72,12 +77,17 @@ def run_cli(args: list[str], cache: Path | None, stats_file: Path) -> dict:
                     "total_s": float(m.group(2)),
                     "per_fit_s": float(m.group(2)) / n,
                 }
+    if refits is not None:
+        # the re-fit programs' one-time loading in this process (its own step in the log)
+        refits["programs_s"] = programs_s
+        refits["per_fit_with_programs_s"] = (refits["total_s"] + (programs_s or 0.0)) / n
     stats = json.loads(stats_file.read_text()) if stats_file.exists() else {}
     top = sorted(stats.get("per_program", {}).items(), key=lambda kv: -kv[1][1])[:8]
     retraced = {k: v for k, v in stats.get("per_trace", {}).items() if v[0] > 1}
     slow_lower = sorted(stats.get("per_lower", {}).items(), key=lambda kv: -kv[1][1])[:8]
     slow_trace = sorted(stats.get("per_trace", {}).items(), key=lambda kv: -kv[1][1])[:8]
     return {
+        "load_average_before": load,
         "wall_s": wall,
         "cpu_s": cpu,
         "steps": steps,
@@ -197,8 +207,24 @@ def report(results: dict) -> None:
     if refits:
         label = "Euler-IC re-fit in the CLI log, warm (mean per fit, incl. its mechanization)"
         targets.append(target(label, max(refits) * 1e3, 50, "ms", True))
+    with_programs = [
+        run["euler_refits"]["per_fit_with_programs_s"]
+        for name in ("compare", "demo")
+        if name in results
+        for run in results[name]["runs"][1:]
+        if run["euler_refits"] and run["euler_refits"].get("programs_s") is not None
+    ]
+    if with_programs:
+        label = "Euler-IC re-fit, warm, with the process's one-time program loading shared out"
+        targets.append(target(label, max(with_programs) * 1e3, 50, "ms", True))
     load = os.getloadavg() if hasattr(os, "getloadavg") else None
-    write_results(__file__, targets, load_average_at_end=load, commands=results, rows=rows)
+    write_results(
+        __file__, targets, load_average_at_start=LOAD_AT_START, load_average_at_end=load,
+        commands=results, rows=rows,
+    )  # fmt: skip
+
+
+LOAD_AT_START = os.getloadavg() if hasattr(os, "getloadavg") else None
 
 
 def main() -> None:

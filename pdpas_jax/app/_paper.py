@@ -106,7 +106,8 @@ def run_paper(
         window = jax.tree.map(lambda x, k=k: x[k : k + width + 1], imu)
         tw = np.asarray(window.t)
         fixes = fixes_from_drop(drop, tw[0], tw[-1], size=n_fix)
-        if int(np.sum(np.asarray(fixes.weight))) >= 3:
+        # fixes.weight in NumPy (a JAX operation is one more program to load per process)
+        if int(np.isfinite(np.asarray(fixes.t)).sum()) >= 3:
             # Position update: the window's first fix, carried from the antenna to the IMU.
             first = int(np.flatnonzero(np.isfinite(np.asarray(fixes.t)))[0])
             llh = [np.asarray(x)[first] for x in (fixes.lat_rad, fixes.lon_rad, fixes.h_m)]
