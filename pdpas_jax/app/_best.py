@@ -140,6 +140,9 @@ def best_inputs(
     t_from = events.exit if events.exit is not None else float(np.asarray(imu.t)[0])
     fixes = _filter_fixes(drop, t_from + 0.5)
     fixes, pos_floor = receiver_axes(fixes, ic.runin)
+    if ic.runin is not None:
+        fixes = correlated_fix_noise(fixes, ic.runin.correlated_m)
+        pos_floor = np.zeros(3)  # the correlated error is in the filter's R now
     const = errors._replace(
         gyro_bias=jnp.asarray(errors.gyro_bias), accel_bias=jnp.asarray(errors.accel_bias)
     )
@@ -179,6 +182,41 @@ def receiver_axes(fixes, runin):
     sig = np.asarray(fixes.pos_sigma_m, np.float64)
     sig = (sig if sig.ndim == 2 else sig[:, None]) * shape[None, :]
     return fixes._replace(pos_sigma_m=jnp.asarray(sig)), np.asarray(runin.correlated_m, np.float64)
+
+
+# The receiver's correlated error is taken as correlated over this long (a modern receiver:
+# ~0.5 m over ~60 s, issue 13; nothing in a drop states it). It matters only where the fixes
+# after exit span more than twice this: a shorter span gets no more than one correlated error's
+# worth of position information whatever it is (correlated_fix_noise).
+RECEIVER_CORRELATION_S = 60.0
+
+
+def correlated_fix_noise(fixes, correlated_m, correlation_s: float = RECEIVER_CORRELATION_S):
+    """The fixes with the receiver's correlated position error (``correlated_m``, (3,) m, n, e,
+    d: the stated sigma's part above the white level, :func:`receiver_axes`) in their
+    per-fix variance as its white equivalent, so that the filter takes from many fixes no more
+    position information than they hold.
+
+    A first-order Gauss-Markov error of variance ``c^2`` and correlation time ``tau`` has the
+    zero-frequency density ``2 c^2 tau``: sampled every ``dt`` its white equivalent has the
+    per-fix variance ``c^2 2 tau / dt`` (Maybeck 1979, ch. 4.11: a coloured measurement noise
+    replaced by the white one of equal low-frequency power). Over a span of ``m`` fixes shorter
+    than ``2 tau`` the error hardly changes, so at most ``m`` fixes share one correlated error:
+    the multiplier is ``min(m, 2 tau / dt)``, and the mean of the span's fixes is good to the
+    correlated error, not to ``white / sqrt(m)``. The stated per-fix sigma already holds one
+    ``c^2``; the rest is added."""
+    t = np.asarray(fixes.t, np.float64)
+    ok = np.isfinite(t)
+    m = int(ok.sum())
+    if m < 2:
+        return fixes
+    dt = float(np.median(np.diff(t[ok])))
+    mult = min(float(m), 2.0 * correlation_s / max(dt, 1e-3))
+    c2 = np.square(np.asarray(correlated_m, np.float64))
+    sig = np.asarray(fixes.pos_sigma_m, np.float64)
+    sig = sig if sig.ndim == 2 else np.repeat(sig[:, None], 3, axis=1)
+    sig = np.sqrt(np.square(sig) + (mult - 1.0) * c2[None, :])
+    return fixes._replace(pos_sigma_m=jnp.asarray(sig))
 
 
 def gate_failed(fixes, rejected) -> bool:
