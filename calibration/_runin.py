@@ -148,3 +148,180 @@ def runin_antenna(
         fixes=int(n),
         span_s=float(tg[-1] - tg[0]),
     )
+
+
+class LoadStation(NamedTuple):
+    """The antenna-to-load-station offset fitted over the run-in (see :func:`fit_load_station`)."""
+
+    offset_a: np.ndarray  # (3,) m, aircraft FRD: antenna -> load station (the IMU)
+    cov_a: np.ndarray  # (3, 3) m^2, its covariance (prior and data)
+    prior_a: np.ndarray  # (3,) m, the stated offset it replaces
+    residual_m_s: float  # RMS velocity residual of the fit
+    samples: int  # bus samples used
+    span_s: float
+
+
+def _skew(w: np.ndarray) -> np.ndarray:
+    """(..., 3) -> (..., 3, 3) cross-product matrices, ``skew(w) @ x = w x x``."""
+    z = np.zeros(w.shape[:-1])
+    return np.stack(
+        [
+            np.stack([z, -w[..., 2], w[..., 1]], -1),
+            np.stack([w[..., 2], z, -w[..., 0]], -1),
+            np.stack([-w[..., 1], w[..., 0], z], -1),
+        ],
+        -2,
+    )
+
+
+def _dcm_from_rpy(rpy: np.ndarray) -> np.ndarray:
+    """NumPy ``pj.dcm_from_rpy`` (3-2-1, ``C_nb = Rz Ry Rx``) for (..., 3) angles."""
+    cr, sr = np.cos(rpy[..., 0]), np.sin(rpy[..., 0])
+    cp, sp = np.cos(rpy[..., 1]), np.sin(rpy[..., 1])
+    cy, sy = np.cos(rpy[..., 2]), np.sin(rpy[..., 2])
+    return np.stack(
+        [
+            np.stack([cp * cy, sr * sp * cy - cr * sy, cr * sp * cy + sr * sy], -1),
+            np.stack([cp * sy, sr * sp * sy + cr * cy, cr * sp * sy - sr * cy], -1),
+            np.stack([-sp, sr * cp, cr * cp], -1),
+        ],
+        -2,
+    )
+
+
+def fit_load_station(
+    drop: pj.Drop,
+    t: float,
+    rigging_rpy,
+    *,
+    window_s: float = 60.0,
+    guard_s: float = 1.0,
+    prior_sigma_m: float = 0.5,
+    tilt_sigma_rad: float = np.deg2rad(1.0),
+    bias_sigma_m_s2: float = 0.03,
+    gate_sigmas: float = 5.0,
+    min_samples: int = 200,
+) -> LoadStation | None:
+    """The antenna-to-load-station offset from the run-in: the payload's IMU against the 1553
+    bus velocity while the load sits at its station (issue 13, "through the antenna-to-load-
+    station offset (fitted, now observable)").
+
+    The load station moves with the aircraft, ``v_load = v_antenna + C_na (w_a x r)`` (``r``
+    the offset in the aircraft frame, ``w_a`` the aircraft's rate: the payload gyros' rate
+    rotated through the rigging). The payload's own velocity change over the window is its
+    specific force integrated, ``V(t) = sum C_nb dv + g dt``; so, at the bus samples,::
+
+        V(t_j) - v_bus(t_j) = C_na,j [w_a,j x] r - v_load(t0) + a_n (t_j - t0) + A_j dpsi
+
+    with the nuisances ``v_load(t0)``, a constant acceleration error ``a_n`` (gravity model,
+    Coriolis, a mean accelerometer bias) and the payload's tilt error ``dpsi`` (``A_j = sum C_nb
+    [dv x]``), solved by least squares with the stated offset as prior (``prior_sigma_m`` per
+    axis). The aircraft's pitch and yaw rates (the ramp-out attitude change, turbulence) make
+    the along-track component observable; with a steady aircraft the data say nothing and the
+    prior is returned unchanged, with its sigma. The velocity noise is the fit's residual,
+    inflated by its lag-one autocorrelation (a bus velocity from an INS blend is smooth: fewer
+    independent samples than bus words).
+
+    Args:
+        drop: with ``bus1553`` and the IMU record covering the run-in.
+        t: s, first motion (relative to the drop epoch); the window ends ``guard_s`` before it.
+        rigging_rpy: (3,) rad, the rigging offset (payload in the aircraft frame).
+        window_s, guard_s: s of run-in used, and left out before ``t`` (first motion's time is
+            uncertain: the load must still sit at its station).
+        prior_sigma_m: m, 1-sigma per axis of the stated offset.
+        tilt_sigma_rad: rad, 1-sigma of the payload's tilt error (prior of ``dpsi``).
+        gate_sigmas: a fitted offset further than this from the prior (in the prior's and the
+            fit's sigmas) means the model does not hold (a load not rigid in the aircraft, a
+            bad bus word): None.
+        min_samples: fewer bus samples in the window give None.
+
+    Returns:
+        :class:`LoadStation`, or None (no bus, no stated offset, too little data, gated).
+    """
+    bus = drop.bus1553
+    prior = drop.settings.antenna_to_load_station_m
+    if bus is None or not len(bus) or prior is None:
+        return None
+    prior = np.asarray(prior, np.float64)
+    t1 = float(t) - guard_s
+    t0 = t1 - window_s
+    tb = bus["t"].to_numpy(np.float64)
+    imu = pj.imu_from_drop(drop, t0 - 0.5, t1 + 0.5)
+    ti = np.asarray(imu.t, np.float64)
+    dv = np.asarray(imu.dv_b, np.float64)
+    dth = np.asarray(imu.dtheta_b, np.float64)
+    if ti.size < 10:
+        return None
+    t0 = max(t0, tb[0], ti[1])
+    t1 = min(t1, tb[-1], ti[-1] - 0.1)
+    sel = (tb >= t0) & (tb <= t1)
+    if sel.sum() < min_samples:
+        return None
+    ang = np.unwrap(np.deg2rad(bus[["roll_deg", "pitch_deg", "heading_deg"]].to_numpy()), axis=0)
+    vel = bus[["vn", "ve", "vd"]].to_numpy(np.float64)
+    C_rig = _dcm_from_rpy(np.asarray(rigging_rpy, np.float64))
+    # The payload's attitude at the IMU samples: the bus attitude through the rigging.
+    rpy_i = np.stack([np.interp(ti, tb, ang[:, i]) for i in range(3)], -1)
+    C_nb = _dcm_from_rpy(rpy_i) @ C_rig
+    dt = np.diff(ti, prepend=ti[0])
+    inside = ti > t0
+    dv_n = np.einsum("kij,kj->ki", C_nb, dv) + np.array([0.0, 0.0, 9.80665]) * dt[:, None]
+    dv_n[~inside] = 0.0
+    A = np.einsum("kij,kjl->kil", C_nb, _skew(dv))
+    A[~inside] = 0.0
+    B = C_nb * dt[:, None, None]
+    B[~inside] = 0.0
+    V_c, A_c, th_c = np.cumsum(dv_n, 0), np.cumsum(A, 0), np.cumsum(dth, 0)
+    B_c = np.cumsum(B, 0)
+    tj = tb[sel]
+    V = np.stack([np.interp(tj, ti, V_c[:, i]) for i in range(3)], -1)
+    Aj = np.stack([np.interp(tj, ti, A_c[:, i, j]) for i in range(3) for j in range(3)], -1)
+    Aj = Aj.reshape(-1, 3, 3)
+    Bj = np.stack([np.interp(tj, ti, B_c[:, i, j]) for i in range(3) for j in range(3)], -1)
+    Bj = Bj.reshape(-1, 3, 3)
+    h = 0.5 * float(np.median(np.diff(tb)))
+    w_b = np.stack(
+        [(np.interp(tj + h, ti, th_c[:, i]) - np.interp(tj - h, ti, th_c[:, i])) / (2 * h)
+         for i in range(3)],
+        -1,
+    )
+    w_a = w_b @ C_rig.T
+    C_na = _dcm_from_rpy(ang[sel])
+    y = (V - vel[sel]).reshape(-1)
+    n = tj.size
+    H = np.zeros((n, 3, 15))
+    H[:, :, 0:3] = C_na @ _skew(w_a)
+    H[:, :, 3:6] = -np.eye(3)
+    H[:, :, 6:9] = (tj - t0)[:, None, None] * np.eye(3)
+    H[:, :, 9:12] = Aj
+    H[:, :, 12:15] = -Bj
+    H = H.reshape(-1, 15)
+    # Priors: the stated offset, the tilt; the velocity and acceleration offsets free.
+    x0 = np.concatenate([prior, np.zeros(12)])
+    p_inv = np.diag(
+        np.concatenate(
+            [
+                np.full(3, prior_sigma_m**-2),
+                np.full(6, 1e-8),
+                np.full(3, tilt_sigma_rad**-2),
+                np.full(3, bias_sigma_m_s2**-2),
+            ]
+        )
+    )
+
+    def solve(var):
+        N = H.T @ H / var + p_inv
+        x = np.linalg.solve(N, H.T @ y / var + p_inv @ x0)
+        return x, np.linalg.inv(N)
+
+    x, _ = solve(0.03**2)
+    res = (y - H @ x).reshape(n, 3)
+    var = float(np.mean(res**2))
+    r0 = res - res.mean(0)
+    rho = float(np.sum(r0[1:] * r0[:-1]) / max(np.sum(r0 * r0), 1e-30))
+    rho = min(max(rho, 0.0), 0.99)
+    x, cov = solve(var * (1.0 + rho) / (1.0 - rho))
+    r, cov_r = x[0:3], cov[0:3, 0:3]
+    if np.any(np.abs(r - prior) > gate_sigmas * np.sqrt(prior_sigma_m**2 + np.diag(cov_r))):
+        return None
+    return LoadStation(r, cov_r, prior, float(np.sqrt(var)), int(n), float(tj[-1] - tj[0]))

@@ -158,6 +158,15 @@ def best_inputs(
             "receiver_white_m": np.asarray(r.white_m).tolist(),
             "receiver_correlated_m": np.asarray(r.correlated_m).tolist(),
         }
+    if ic.station is not None:
+        f = ic.station["fit"]
+        start["load_station"] = {
+            "offset_m": np.asarray(f.offset_a).tolist(),
+            "stated_m": np.asarray(f.prior_a).tolist(),
+            "sigma_m": np.sqrt(np.diagonal(f.cov_a)).tolist(),
+            "residual_m_s": f.residual_m_s,
+            "bus_samples": f.samples,
+        }
     return BestInputs(
         ic.state, cov0, padded, fixes, noise, lever, const, n, stated, start, pos_floor
     )

@@ -27,6 +27,10 @@ from ._steps import StepLog
 # calibration.aircraft_initial_state), shared by the run-in blend that replaces it.
 BUS_POSITION_SIGMA_M = (2.0, 2.0, 3.0)
 RUNIN_WINDOW_S = 60.0  # s of re-broadcast fixes before t0 blended with the bus (best method)
+# The stated antenna-to-load-station offset's 1-sigma per axis (m): the default of
+# calibration.aircraft_initial_state, which the run-in fit (calibration.fit_load_station) takes
+# as its prior and replaces in the best method's start.
+OFFSET_SIGMA_M = 0.5
 
 
 @dataclass
@@ -38,6 +42,10 @@ class InitialConditions:
     # (calibration.runin_antenna), not applied to ``state``: the paper's step 1 is the bus
     # sample alone; the best method starts from :func:`runin_start`. None without one.
     runin: object = None
+    # The antenna-to-load-station offset fitted on the run-in (calibration.fit_load_station)
+    # as the load position's NED shift and the NED variances replacing the stated offset's
+    # (keys ``fit``, ``shift_n``, ``var_n``); None without one. Not applied to ``state``.
+    station: dict | None = None
 
 
 def aircraft_initial_conditions(
@@ -69,7 +77,20 @@ def aircraft_initial_conditions(
     runin = cal.runin_antenna(
         drop, t_bus, window_s=RUNIN_WINDOW_S, bus_position_sigma_m=BUS_POSITION_SIGMA_M
     )
-    return InitialConditions(state, sigma, "1553 bus; rigging roll/pitch: " + rig, runin)
+    station = None
+    fit = cal.fit_load_station(
+        drop, t_bus, np.asarray(ic.rigging_rpy), prior_sigma_m=OFFSET_SIGMA_M
+    )
+    if fit is not None:
+        C_na = np.asarray(ic.C_na, np.float64)
+        station = {
+            "fit": fit,
+            "shift_n": C_na @ (fit.offset_a - fit.prior_a),
+            "var_n": np.diagonal(C_na @ fit.cov_a @ C_na.T).copy(),
+        }
+    return InitialConditions(
+        state, sigma, "1553 bus; rigging roll/pitch: " + rig, runin, station
+    )
 
 
 def state_record(ic: InitialConditions, epoch: float) -> dict:
@@ -88,28 +109,38 @@ def state_record(ic: InitialConditions, epoch: float) -> dict:
 def runin_start(ic: InitialConditions) -> InitialConditions:
     """The initial conditions with the antenna position of the whole run-in (1553 bus and the
     re-broadcast fixes blended, :func:`calibration.runin_antenna`) in place of the one bus
-    sample: the position shifted by the blend's correction, the bus's share of the position
-    variance replaced by the blend's. Without a blend, ``ic`` unchanged."""
-    r = ic.runin
-    if r is None:
+    sample, and the antenna-to-load-station offset fitted on the run-in
+    (:func:`calibration.fit_load_station`) in place of the stated one: the position shifted by
+    each correction, the bus's and the stated offset's shares of the position variance
+    replaced by the blend's and the fit's. Without either, ``ic`` unchanged."""
+    r, st = ic.runin, ic.station
+    if r is None and st is None:
         return ic
+    dn = np.zeros(3)
+    pos_var = np.square(np.asarray(ic.sigma["pos_m"], np.float64))
+    source = ic.source
+    if r is not None:
+        dn = dn + np.asarray(r.correction_n, np.float64)
+        pos_var = (
+            pos_var
+            - np.square(BUS_POSITION_SIGMA_M)
+            + np.square(np.asarray(r.sigma_n, np.float64))
+        )
+        source += f"; antenna from the run-in ({r.fixes} re-broadcast fixes + 1553)"
+    if st is not None:
+        dn = dn + np.asarray(st["shift_n"], np.float64)
+        pos_var = pos_var - OFFSET_SIGMA_M**2 + np.asarray(st["var_n"], np.float64)
+        source += f"; load station fitted on the run-in ({st['fit'].samples} bus samples)"
     s = ic.state
     R_M, R_N = (float(x) for x in radii(s.lat_rad))
     h = float(s.h_m)
-    dn = np.asarray(r.correction_n, np.float64)
     state = s._replace(
         lat_rad=s.lat_rad + dn[0] / (R_M + h),
         lon_rad=s.lon_rad + dn[1] / ((R_N + h) * np.cos(float(s.lat_rad))),
         h_m=s.h_m - dn[2],
     )
-    pos_var = (
-        np.square(ic.sigma["pos_m"])
-        - np.square(BUS_POSITION_SIGMA_M)
-        + np.square(np.asarray(r.sigma_n, np.float64))
-    )
-    sigma = dict(ic.sigma, pos_m=np.sqrt(pos_var).tolist())
-    source = f"{ic.source}; antenna from the run-in ({r.fixes} re-broadcast fixes + 1553)"
-    return InitialConditions(state, sigma, source, r)
+    sigma = dict(ic.sigma, pos_m=np.sqrt(np.maximum(pos_var, 1e-6)).tolist())
+    return InitialConditions(state, sigma, source, r, st)
 
 
 def gps_initial_conditions(
