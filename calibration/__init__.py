@@ -70,8 +70,8 @@ from ._lm import LMResult as LMResult
 from ._lm import levenberg_marquardt as levenberg_marquardt
 from ._programs import run_program as run_program
 from ._programs import set_program_runner as set_program_runner
-from ._runin import RunInAntenna as RunInAntenna
 from ._runin import LoadStation as LoadStation
+from ._runin import RunInAntenna as RunInAntenna
 from ._runin import fit_load_station as fit_load_station
 from ._runin import runin_antenna as runin_antenna
 from ._spline import SplineBasis as SplineBasis

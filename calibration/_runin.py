@@ -281,8 +281,10 @@ def fit_load_station(
     Bj = Bj.reshape(-1, 3, 3)
     h = 0.5 * float(np.median(np.diff(tb)))
     w_b = np.stack(
-        [(np.interp(tj + h, ti, th_c[:, i]) - np.interp(tj - h, ti, th_c[:, i])) / (2 * h)
-         for i in range(3)],
+        [
+            (np.interp(tj + h, ti, th_c[:, i]) - np.interp(tj - h, ti, th_c[:, i])) / (2 * h)
+            for i in range(3)
+        ],
         -1,
     )
     w_a = w_b @ C_rig.T

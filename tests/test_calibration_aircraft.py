@@ -118,3 +118,28 @@ def test_runin_needs_fixes_inside_the_bus_record():
     gps = drop.gps.copy()
     gps["lat_deg"] = gps["lat_deg"] + 50.0 / 111_000.0
     assert cal.runin_antenna(dataclasses.replace(drop, gps=gps), t) is None
+
+
+def test_load_station_fitted_on_the_runin():
+    """The antenna-to-load-station offset from the payload IMU against the 1553 velocity over
+    the run-in (the aircraft's pitching makes the along-track offset observable): closer to the
+    truth than the stated prior, within 0.3 m along-track; a prior 5 m off is gated (None)."""
+    sim = simulate_drop("cds", "tactical", seed=1, duration="short", rate_hz=100.0)
+    drop, truth = sim.drop, sim.truth
+    t = drop.settings.first_motion
+    ic = cal.aircraft_initial_state(drop, t)
+    fit = cal.fit_load_station(drop, t, np.asarray(ic.rigging_rpy))
+    assert fit is not None and fit.samples > 500
+    true = np.asarray(truth["antenna_to_load_station_m"])
+    prior_err = np.asarray(truth["antenna_to_load_station_prior_m"]) - true
+    fit_err = fit.offset_a - true
+    assert np.linalg.norm(fit_err) < np.linalg.norm(prior_err), (fit_err, prior_err)
+    assert abs(fit_err[0]) < 0.3, fit_err
+    assert np.all(np.sqrt(np.diag(fit.cov_a)) <= 0.5)
+    off = dataclasses.replace(
+        drop,
+        settings=dataclasses.replace(
+            drop.settings, antenna_to_load_station_m=tuple(true + [5.0, 0.0, 0.0])
+        ),
+    )
+    assert cal.fit_load_station(off, t, np.asarray(ic.rigging_rpy)) is None

@@ -88,9 +88,7 @@ def aircraft_initial_conditions(
             "shift_n": C_na @ (fit.offset_a - fit.prior_a),
             "var_n": np.diagonal(C_na @ fit.cov_a @ C_na.T).copy(),
         }
-    return InitialConditions(
-        state, sigma, "1553 bus; rigging roll/pitch: " + rig, runin, station
-    )
+    return InitialConditions(state, sigma, "1553 bus; rigging roll/pitch: " + rig, runin, station)
 
 
 def state_record(ic: InitialConditions, epoch: float) -> dict:
@@ -122,9 +120,7 @@ def runin_start(ic: InitialConditions) -> InitialConditions:
     if r is not None:
         dn = dn + np.asarray(r.correction_n, np.float64)
         pos_var = (
-            pos_var
-            - np.square(BUS_POSITION_SIGMA_M)
-            + np.square(np.asarray(r.sigma_n, np.float64))
+            pos_var - np.square(BUS_POSITION_SIGMA_M) + np.square(np.asarray(r.sigma_n, np.float64))
         )
         source += f"; antenna from the run-in ({r.fixes} re-broadcast fixes + 1553)"
     if st is not None:
