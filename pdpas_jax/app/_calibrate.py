@@ -7,7 +7,8 @@ What is estimated, and from what:
   off-diagonal entries of each triad's matrix) from the flight data: one joint fit per
   drop (``calibration.joint_problem`` with ``JointConfig(fit_scale=True,
   fit_misalignment=True)``: initial conditions, bias splines on all six channels, scale
-  factors, misalignments, GPS lever arm, antenna-to-load-station offset, GPS position offset),
+  factors, misalignments, GPS lever arm, antenna-to-load-station offset, GPS position offset;
+  the scale-factor and misalignment priors of the drop's datasheet class, ``sensor_prior``),
   all drops padded to one shape and fitted in ONE vmapped call
   (``calibration.fit_joint_batch``); the unit value is the drops' inverse-variance mean with
   the run-to-run scatter folded into its sigma (``calibration.combine_runs``);
@@ -42,6 +43,7 @@ from .._core.errors import DropError
 from .._estimation.allan import allan_deviation, noise_from_allan
 from ._prepare import prepare_drop
 from ._records import SHAPE_BUCKET, pad_imu
+from ._sensor_model import sensor_prior
 from ._steps import StepLog
 from ._unit import UnitCalibration, unit_toml, write_unit
 
@@ -106,6 +108,12 @@ def _joint_problem(drop: pj.Drop, prep, length: int, n_fix: int) -> cal.JointPro
     fixes = cal.fixes_from_drop(drop, t_from, t_end, size=n_fix)
     g0 = np.asarray(prep.errors.gyro_bias, np.float64)
     a0 = np.asarray(prep.errors.accel_bias, np.float64)
+    # The scale-factor and misalignment priors of the drop's datasheet class (what the best
+    # and fit methods assume): the flat 3 % / 30 mrad this used before, looser than any class,
+    # let a drop's fit put its unmodelled bias wander into them, and the unit's mean over a few
+    # drops then missed the truth by more than the unit's own errors (calibration_study: paper
+    # gyro x 1.5 %, accel x 3.2 % off, true sigma 1 %), so applying it made drops worse.
+    prior = sensor_prior(drop)
     spec = cal.PriorSpec.from_settings(
         s,
         rpy_sigma_deg=tuple(np.rad2deg(np.asarray(ic.rpy_sigma))),
@@ -114,10 +122,10 @@ def _joint_problem(drop: pj.Drop, prep, length: int, n_fix: int) -> cal.JointPro
         lever_arm_sigma_m=(0.1, 0.1, 0.1),
         gyro_level=tuple(g0),
         accel_level=tuple(a0),
-        gyro_scale_sigma=0.03,
-        accel_scale_sigma=0.03,
-        gyro_misalign_sigma_rad=0.03,
-        accel_misalign_sigma_rad=0.03,
+        gyro_scale_sigma=float(prior.gyro_scale),
+        accel_scale_sigma=float(prior.accel_scale),
+        gyro_misalign_sigma_rad=float(prior.gyro_misalign_rad),
+        accel_misalign_sigma_rad=float(prior.accel_misalign_rad),
     )
     return cal.joint_problem(
         ic.state, imu, fixes, origin=cal.origin_of(drop), knot_spacing_s=10.0, priors=spec,

@@ -8,7 +8,9 @@ positions from GPS acquisition after exit to impact:
 * the Euler angles and velocity at the start of the processed span (the aircraft IC's values
   and sigmas as priors);
 * the start position through the antenna-to-load-station offset (the aircraft anchor of
-  ``calibration.joint_problem``; a free NED offset without a 1553 bus);
+  ``calibration.joint_problem``; a free NED offset without a 1553 bus), the aircraft antenna
+  taken from the whole run-in (the bus and the pre-exit re-broadcast fixes blended,
+  :func:`runin_anchor`), as the best method starts;
 * cubic B-spline biases on all six channels, knots every :data:`KNOT_SPACING_S`, tied to the
   stationary span's biases (their sigmas) and smoothed by the IMU specification;
 * scale factors and the six misalignments of each triad (the datasheet class's sigmas, or
@@ -35,6 +37,7 @@ import numpy as np
 
 import calibration as cal
 
+from .._core.earth import radii
 from .._core.rotation import rpy_from_quat
 from .._data.drop import Drop
 from .._data.fixes import fixes_from_drop, origin_of
@@ -47,6 +50,25 @@ from ._steps import StepLog
 KNOT_SPACING_S = 5.0  # bias-spline knots
 FIT_FIX_BUCKET = 256  # fixes, padded to a multiple (one compilation per bucket)
 FIT_CONFIG = cal.JointConfig(fit_scale=True, fit_misalignment=True)
+
+
+def runin_anchor(aircraft: cal.AircraftIC, runin: cal.RunInAntenna) -> cal.AircraftIC:
+    """``aircraft`` with its antenna at the whole run-in's position (the 1553 bus and the
+    pre-exit re-broadcast fixes blended, ``calibration.runin_antenna``): the start the best
+    method takes (``_initial.runin_start``), so that the fitted antenna-to-load-station offset
+    is measured from the antenna the re-broadcast fixes saw, not from one bus sample (metres
+    off: the fit's position offset then took the bus error and carried it, through the
+    anchor, into the whole solution)."""
+    ac = aircraft.aircraft
+    R_M, R_N = (float(x) for x in radii(ac.lat_rad))
+    h = float(ac.h_m)
+    dn = np.asarray(runin.correction_n, np.float64)  # NED, added to the bus antenna
+    ac = ac._replace(
+        lat_rad=ac.lat_rad + dn[0] / (R_M + h),
+        lon_rad=ac.lon_rad + dn[1] / ((R_N + h) * np.cos(float(ac.lat_rad))),
+        h_m=ac.h_m - dn[2],
+    )
+    return aircraft._replace(aircraft=ac, runin=runin)
 
 
 def fit_problem(drop: Drop, prep: Prepared, events: Events) -> tuple[cal.JointProblem, int]:
@@ -68,6 +90,8 @@ def fit_problem(drop: Drop, prep: Prepared, events: Events) -> tuple[cal.JointPr
     if s.kind == "drop" and drop.bus1553 is not None and len(drop.bus1553):
         tb = drop.bus1553["t"].to_numpy(np.float64)
         aircraft = cal.aircraft_initial_state(drop, float(np.clip(t[0], tb[0], tb[-1])))
+        if ic.runin is not None:
+            aircraft = runin_anchor(aircraft, ic.runin)
     prior = sensor_prior(drop)
     g_sig = np.maximum(np.asarray(prep.bias_sigma[0], np.float64), 1e-9)  # rad/s
     a_sig = np.maximum(np.asarray(prep.bias_sigma[1], np.float64), 1e-8)  # m/s^2
