@@ -24,7 +24,7 @@ from .._estimation.noise import (
 from .._estimation.noise_id import measurement_noise_scale
 from .._estimation.step import DEFAULT_GATE_PROBABILITY
 from . import _executables
-from ._flight import gap_growth, gap_process_noise
+from ._flight import gap_growth, gap_process_noise, process_noise_scale, scale_noise
 from ._initial import InitialConditions, runin_start, state_record
 from ._records import FIX_BUCKET, Solution, pad_imu, trim
 from ._sensor_model import noise_spec, sensor_prior
@@ -220,6 +220,20 @@ def _passes(log: StepLog, label: str, run, args: tuple, dec: int, *, adapt: bool
             decimation=dec,
             **kw,
         )
+    if adapt:  # flights: the process noise checked on the record's withheld fixes
+        fx = fixes0 if fixes is None else fixes
+
+        def run_pass(f, noise, gate=False):  # no gate across the check's outages
+            a = (*args[:3], f, noise, *args[5:])
+            return run(*a, gate=gate, decimation=dec, **kw)
+
+        q, q_info = log.run(
+            "best: process noise from withheld fixes", process_noise_scale, run_pass, fx,
+            args[4], args[5],
+        )
+        noise_info = {**(noise_info or {}), "process_noise": q_info}
+        if q > 1.0:
+            forward, smooth = run_pass(fx, scale_noise(args[4], q), gate=not gate_lifted)
     return forward, smooth, gate_lifted, noise_info
 
 

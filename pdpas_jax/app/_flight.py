@@ -381,3 +381,181 @@ def gap_process_noise(imu_t: np.ndarray, gaps: list[ImuGap], n_error: int) -> np
         out[in_span, ATT] += np.asarray(grow["att_rad"]) ** 2 * w[:, None]
         out[in_span, VEL] += dv**2 * w[:, None]
     return out if used else None
+
+
+# ------------------------------------------------------- process noise from the record
+
+
+# Withheld-fix check of the process noise (:func:`process_noise_scale`): GPS withheld in
+# windows of these lengths in turn, CV_SPACING_S of fixes kept between them.
+CV_WINDOWS_S = (10.0, 20.0)
+CV_SPACING_S = 15.0
+CV_MARGIN_S = 5.0  # s of uninterrupted fixes either side of a window
+CV_MAX_FIX_GAP_S = 1.0  # s: a longer interval between fixes is an outage
+CV_MAX_SCALE = 1.0e4  # variance: at most 100x the densities
+CV_ITERATIONS = 4  # bisections after the bracket
+CV_BRACKET = 8.0  # factor between the bracketing trials
+CV_TOLERANCE = 0.1
+CHI2_1_MEDIAN = 0.454936423119572  # median of chi-square with one degree of freedom  # |log| of the normalised error ratio accepted as 1
+
+
+def cv_mask(t_fix: np.ndarray) -> np.ndarray:
+    """(M,) the fixes :func:`process_noise_scale` withholds: windows of
+    :data:`CV_WINDOWS_S` in turn, each inside uninterrupted fixes (no interval over
+    :data:`CV_MAX_FIX_GAP_S`) from :data:`CV_MARGIN_S` before it to as long after it, and
+    :data:`CV_SPACING_S` after it before the next. A window that would hold or adjoin an
+    outage already in the record is moved on: the check measures outages of its own length
+    in ordinary flight (a logger's dropout takes the GPS and the IMU together, and the error
+    across it is the bridge's, weighed by its own process noise). All False where none fits."""
+    t = np.asarray(t_fix, np.float64)
+    fin = np.isfinite(t)
+    out = np.zeros(t.size, bool)
+    tf = np.sort(t[fin])
+    if tf.size < 2:
+        return out
+    gap_at = tf[:-1][np.diff(tf) > CV_MAX_FIX_GAP_S]  # fix before each interruption
+    gap_to = tf[1:][np.diff(tf) > CV_MAX_FIX_GAP_S]
+
+    def clean(lo: float, hi: float) -> bool:  # fixes throughout [lo, hi]
+        return lo >= tf[0] and hi <= tf[-1] and not np.any((gap_to > lo) & (gap_at < hi))
+
+    a, k = tf[0] + CV_MARGIN_S, 0
+    while a + CV_WINDOWS_S[k % len(CV_WINDOWS_S)] + CV_MARGIN_S <= tf[-1]:
+        w = CV_WINDOWS_S[k % len(CV_WINDOWS_S)]
+        if clean(a - CV_MARGIN_S, a + w + CV_MARGIN_S):
+            out |= fin & (t >= a) & (t < a + w)
+            a += w + CV_SPACING_S
+            k += 1
+        else:
+            a += 1.0
+    return out
+
+
+def withhold(fixes, mask: np.ndarray):
+    """The fixes without those in ``mask``, the kept ones first in time order and the rest
+    turned into padding (non-finite time): the same shapes, so the same compiled filter."""
+    mask = np.asarray(mask, bool)
+    idx = np.concatenate([np.flatnonzero(~mask), np.flatnonzero(mask)])
+    out = type(fixes)(*(jnp.asarray(x)[idx] for x in fixes))
+    t = np.asarray(out.t).copy()
+    t[t.size - int(mask.sum()) :] = np.nan
+    return out._replace(t=jnp.asarray(t))
+
+
+def withheld_position_nis(smooth, fixes, mask: np.ndarray, lever_b) -> tuple[float, int]:
+    """Median per-axis normalised square of smoothed antenna position minus withheld fix,
+    ``e_i^2 / (sigma_i^2 + R_i)`` over the fixes in ``mask`` and the three axes, over that of
+    chi-square with one degree of freedom, and the number of fixes: 1 when the smoother's
+    covariance across a withheld span is right."""
+    from .._core.rotation import dcm_from_quat
+    from .._estimation.gps import position_difference_n, sigma3
+
+    m = np.asarray(mask, bool) & np.isfinite(np.asarray(fixes.t))
+    if not m.any():
+        return math.nan, 0
+    nav = smooth.nav
+    t = np.asarray(nav.t, np.float64)
+    tf = np.asarray(fixes.t, np.float64)[m]
+    k = np.clip(np.searchsorted(t, tf), 0, t.size - 1)
+    ok = (tf >= t[0]) & (tf <= t[-1])
+    k, idx = k[ok], np.flatnonzero(m)[ok]
+    if not k.size:
+        return math.nan, 0
+    llh = jnp.stack(
+        [jnp.asarray(fixes.lat_rad)[idx], jnp.asarray(fixes.lon_rad)[idx],
+         jnp.asarray(fixes.h_m)[idx]], axis=-1
+    )
+    import jax
+
+    d = jax.vmap(position_difference_n)(
+        llh, jnp.asarray(nav.lat_rad)[k], jnp.asarray(nav.lon_rad)[k], jnp.asarray(nav.h_m)[k]
+    )
+    C = dcm_from_quat(jnp.asarray(nav.q_nb)[k])
+    e = np.asarray(d) - np.asarray(jnp.einsum("kij,j->ki", C, jnp.asarray(lever_b)))
+    sig = np.asarray(smooth.sigma)[k, 0:3]
+    r = np.asarray(sigma3(fixes.pos_sigma_m, int(np.asarray(fixes.t).size)))[idx]
+    z2 = e**2 / (sig**2 + r**2)
+    # the median, not the mean: a few fixes far out (a gust, a multipath jump) must not set
+    # the noise of the whole record; for a consistent model it is chi-square(1)'s median
+    return float(np.median(z2) / CHI2_1_MEDIAN), int(k.size)
+
+
+def scale_noise(noise, scale: float):
+    """The IMU noise model with every density (white and bias random walk) scaled so that
+    its variances are ``scale`` times larger."""
+    q = math.sqrt(scale)
+    return noise._replace(
+        gyro_arw=noise.gyro_arw * q,
+        accel_vrw=noise.accel_vrw * q,
+        gyro_bias_rw=noise.gyro_bias_rw * q,
+        accel_bias_rw=noise.accel_bias_rw * q,
+    )
+
+
+def process_noise_scale(run_pass, fixes, noise, lever_b) -> tuple[float, dict]:
+    """One factor on the IMU process noise (variance, all densities alike), estimated from the
+    record: GPS withheld in windows (:func:`cv_mask`) and the smoother's positions across them
+    compared with the withheld fixes, normalised by the smoother's own sigma and the fixes'
+    R (:func:`withheld_position_nis`). The factor is the one that brings that ratio to 1
+    (bracketed by factors of :data:`CV_BRACKET`, then bisected in log); raised only, like
+    :func:`pdpas_jax._estimation.noise_id.innovation_scale`.
+
+    Why: a filter fusing 5 Hz fixes sees, in its one-step innovations, only the receiver's
+    fix-to-fix noise and a fifth of a second of inertial error; those pass their chi-square
+    test on a ground-bench noise model. What grows across a GPS outage (vibration in flight,
+    bias drift with temperature, the receiver's own slow wander) shows only over seconds, and
+    the record's own withheld fixes are the measurement of it. The bench Allan figures stay
+    the floor (the factor is >= 1).
+
+    Args:
+        run_pass: ``(fixes, noise) -> (forward, smooth)``, the best method's filter and
+            smoother on everything else as in the final run.
+        fixes: the fixes of the final run (receiver R already adapted).
+        noise: the IMU :class:`NoiseSpec` of the final run.
+        lever_b: (3,) antenna lever arm, m, body.
+
+    Returns:
+        ``(scale, info)``: the variance factor (1.0 where the check accepts the model or the
+        record is too short for it) and the summary's block.
+    """
+    mask = cv_mask(np.asarray(fixes.t))
+    info = {
+        "source": "GPS withheld in windows of "
+        + " and ".join(f"{w:g}" for w in CV_WINDOWS_S)
+        + f" s ({CV_SPACING_S:g} s of fixes between): smoothed positions against them",
+        "windows_fixes": int(mask.sum()),
+    }
+    if mask.sum() < 10:
+        return 1.0, {**info, "scale": 1.0, "note": "record too short for the check"}
+    thinned = withhold(fixes, mask)
+    trace = []
+
+    def ratio(s: float) -> float:
+        _, smooth = run_pass(thinned, scale_noise(noise, s))
+        r, _ = withheld_position_nis(smooth, fixes, mask, lever_b)
+        trace.append((s, r))
+        return r
+
+    r = ratio(1.0)
+    if not math.isfinite(r) or r <= math.exp(CV_TOLERANCE):
+        return 1.0, {**info, "scale": 1.0, "ratio": r, "trace": trace}
+    # bracket the crossing (the ratio falls as the process noise grows), then bisect in log:
+    # robust where the ratio, a median over a few windows, is not smooth in the scale
+    lo, hi = 0.0, None  # log scale
+    while hi is None and trace[-1][0] < CV_MAX_SCALE:
+        s = min(trace[-1][0] * CV_BRACKET, CV_MAX_SCALE)
+        r = ratio(s)
+        if r <= 1.0:
+            hi = math.log(s)
+        else:
+            lo = math.log(s)
+    for _ in range(CV_ITERATIONS):
+        if hi is None or hi - lo < 2.0 * CV_TOLERANCE:
+            break
+        r = ratio(math.exp(0.5 * (lo + hi)))
+        if abs(math.log(r)) <= CV_TOLERANCE:
+            break
+        lo, hi = (0.5 * (lo + hi), hi) if r > 1.0 else (lo, 0.5 * (lo + hi))
+    best = min(trace, key=lambda sr: abs(math.log(sr[1])) if math.isfinite(sr[1]) else 1e9)
+    return float(best[0]), {**info, "scale": float(best[0]), "ratio": float(best[1]),
+                            "trace": [[float(a), float(b)] for a, b in trace]}
