@@ -115,12 +115,21 @@ def navego(name, seconds=150.0):
     n = int(seconds * 200)
     imu = pj.imu_from_rates(np.asarray(m.t[:n]), np.asarray(m.wb[:n]), np.asarray(m.fb[:n]))
     sv = float(np.max(gnss.stdv))
-    res = yaw_gsf(imu, gnss.t, gnss.vel, sv, yaw0_rad=STARTS)
+    # The bank's gyro-bias prior: the sensor's stated turn-on bias (NaveGo's ``gb_sta``, what
+    # ``import_navego`` writes as ``gyro_turn_on_bias_deg_h``), as the chain's main filter
+    # takes it. imu1's is 3 deg/s, 2.6 times the bank's consumer default (1.15 deg/s): with
+    # the default the z-bias, observable only in the two turns, lags the truth (1.3 deg/s
+    # after the first 50 s straight leg), the heading drifts 95 deg there and the bank ends
+    # overconfident (sigma 2.3 deg, error 15-22 deg, the two hypothesis grids 7.7 deg apart).
+    turn_on = float(np.max(np.abs(np.asarray(m.gb_sta, np.float64))))
+    res = yaw_gsf(
+        imu, gnss.t, gnss.vel, sv, yaw0_rad=STARTS, gyro_bias_sigma_rad_s=turn_on
+    )
     tr = np.asarray(res.t)
     truth = np.degrees(np.interp(tr, ref.t, np.unwrap(ref.yaw)))
     err = _wrap_deg(np.degrees(np.asarray(res.yaw)) - truth)
     spread = _spread_deg(res.yaw)
-    a = coarse_align(imu, gnss.t, gnss.vel, sv)
+    a = coarse_align(imu, gnss.t, gnss.vel, sv, noise=pj.GsfNoise(gyro_bias_sigma_rad_s=turn_on))
     yaw_true = math.degrees(float(np.interp(a.t, ref.t, np.unwrap(ref.yaw))))
     return {
         "record": f"navego-{name}",
@@ -133,6 +142,7 @@ def navego(name, seconds=150.0):
         "align_converged": a.converged,
         "align_yaw_err_deg": float(_wrap_deg(math.degrees(a.rpy_rad[2]) - yaw_true)),
         "align_sigma_deg": np.degrees(a.rpy_sigma_rad).tolist(),
+        "gyro_bias_prior_deg_s": math.degrees(turn_on),
         "align_roll_pitch_err_deg": (np.degrees(a.rpy_rad[:2]) - np.degrees(
             [np.interp(a.t, ref.t, ref.roll), np.interp(a.t, ref.t, ref.pitch)])).tolist(),
     }

@@ -121,3 +121,73 @@ def test_flight_biases_start_at_the_turn_on_bias_the_drop_states():
     np.testing.assert_allclose(sig_g, g_on)
     np.testing.assert_allclose(sig_a, a_on)
     np.testing.assert_allclose(np.asarray(errors.gyro_bias), 0.0)
+
+
+def test_cv_mask_keeps_its_windows_inside_uninterrupted_fixes():
+    from pdpas_jax.app._flight import CV_MARGIN_S, cv_mask
+
+    t = np.arange(0.0, 160.0, 0.2)
+    t = t[(t < 46.0) | (t > 48.8)]  # a logger dropout takes the GPS too
+    t = np.concatenate([t, [np.nan] * 7])  # padding
+    m = cv_mask(t)
+    assert not m[np.isnan(t)].any() and m.sum() > 100
+    tw = t[m]
+    starts = np.concatenate([[tw[0]], tw[1:][np.diff(tw) > 1.0]])
+    ends = np.concatenate([tw[:-1][np.diff(tw) > 1.0], [tw[-1]]])
+    lengths = np.round(ends - starts + 0.2)
+    assert set(lengths) <= {10.0, 20.0} and len(lengths) >= 3
+    for a, b in zip(starts, ends, strict=True):  # no window holds or adjoins the dropout
+        assert b + CV_MARGIN_S < 46.0 or a - CV_MARGIN_S > 48.8
+
+
+def test_process_noise_scale_brings_withheld_errors_to_their_sigma():
+    """A stand-in for the filter and smoother whose position sigma grows as sqrt(scale) and
+    whose error at the withheld fixes is 4 times the unscaled sigma: the scale found is ~16
+    (the median normalised square matched within the tolerance), and 1 where the sigma
+    already covers the error."""
+    from types import SimpleNamespace
+
+    from pdpas_jax._core.earth import radii
+    from pdpas_jax.app._flight import process_noise_scale, withhold
+
+    rng = np.random.default_rng(3)
+    t = np.arange(0.0, 120.0, 0.2)
+    n = t.size
+    lat0 = math.radians(30.0)
+    fixes = pj.GpsFixes(
+        t=jnp.asarray(t),
+        lat_rad=jnp.full(n, lat0),
+        lon_rad=jnp.full(n, 1.8),
+        h_m=jnp.full(n, 100.0),
+        v_n=jnp.zeros((n, 3)),
+        pos_sigma_m=jnp.full(n, 0.01),
+        vel_sigma_m_s=jnp.full(n, 0.1),
+    )
+    e = rng.normal(size=(n, 3))  # truth: 1 m errors across the outages
+    R_M, R_N = (float(x) for x in radii(lat0))
+
+    def make(sigma0):
+        def run_pass(f, noise):
+            assert np.isnan(np.asarray(f.t)).sum() > 0  # some fixes withheld, shapes kept
+            s = noise.gyro_arw**2  # the stand-in reads the scale back from the noise
+            nav = SimpleNamespace(
+                t=jnp.asarray(t),
+                lat_rad=jnp.asarray(lat0 - e[:, 0] / (R_M + 100.0)),
+                lon_rad=jnp.asarray(1.8 - e[:, 1] / ((R_N + 100.0) * math.cos(lat0))),
+                h_m=jnp.asarray(100.0 + e[:, 2]),
+                q_nb=jnp.tile(jnp.array([1.0, 0.0, 0.0, 0.0]), (n, 1)),
+            )
+            sig = np.full((n, 15), sigma0 * math.sqrt(s))
+            return None, SimpleNamespace(nav=nav, sigma=jnp.asarray(sig))
+
+        return run_pass
+
+    noise = pj.NoiseSpec(1.0, 1.0, 0.0, 0.0, gyro_bias_rw=1.0, accel_bias_rw=1.0)
+    scale, info = process_noise_scale(make(0.25), fixes, noise, jnp.zeros(3))
+    assert 16.0 / 1.3 < scale < 16.0 * 1.3, info
+    assert len(info["trace"]) <= 9  # bracket + bisections: a handful of passes
+    scale, info = process_noise_scale(make(1.5), fixes, noise, jnp.zeros(3))
+    assert scale == 1.0 and info["ratio"] < 1.0
+    kept = withhold(fixes, np.arange(n) % 3 == 0)
+    assert np.isfinite(np.asarray(kept.t)).sum() == n - len(range(0, n, 3))
+    assert np.all(np.diff(np.asarray(kept.t)[: n - len(range(0, n, 3))]) > 0)

@@ -21,6 +21,10 @@ drop chain takes from the aircraft (the 1553 heading, the stationary span stated
   deviation of a motionless span (:func:`pdpas_jax._estimation.noise_id.estimate_noise`), never
   below the documented consumer-MEMS default term by term (a span on the ground shows the
   bench noise; flight vibration only adds to it), else that default.
+* **Process noise** (:func:`process_noise_scale`): the bench Allan figures, scaled up where
+  the record's own GPS, withheld in 10 s and 20 s windows inside uninterrupted fixes, shows
+  the smoother's covariance across an outage too small (vibration, bias drift, the
+  receiver's slow wander: what a 5 Hz filter's one-step innovations cannot see).
 * **Biases** (:func:`flight_biases`): the mean rate of a motionless span at the start (the
   Earth rate removed with the attitude found above), else zero with the turn-on prior.
 * **Dropouts** (:func:`run_best_flight`): the data layer bridges IMU gaps of up to 10 s
@@ -39,16 +43,18 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
+from .._core.earth import radii
 from .._core.errors import DropError
 from .._core.imu import SensorErrors
-from .._core.rotation import quat_from_rpy, rpy_from_quat
+from .._core.rotation import dcm_from_quat, quat_from_rpy, rpy_from_quat
 from .._core.state import Imu, NavState
 from .._data.drop import Drop
 from .._data.gaps import ImuGap
 from .._estimation.alignment import coarse_align
 from .._estimation.error_dynamics import ATT, VEL
-from .._estimation.gps import DEFAULT_POS_SIGMA_M, DEFAULT_VEL_SIGMA_M_S
+from .._estimation.gps import DEFAULT_POS_SIGMA_M, DEFAULT_VEL_SIGMA_M_S, sigma3
 from .._estimation.noise_id import CONSUMER_MEMS_DEFAULT, estimate_noise, find_motionless
+from .._estimation.yaw_gsf import GsfNoise
 
 DEG = math.pi / 180.0
 G0 = 9.80665
@@ -123,6 +129,20 @@ def _gps_velocity(drop: Drop):
     return g["t"].to_numpy(np.float64), v, sig
 
 
+def bank_noise(drop: Drop) -> GsfNoise | None:
+    """The yaw bank's noise: its consumer default (None), with the gyro-bias prior the drop
+    states (``[imu] gyro_turn_on_bias_deg_h``, e.g. NaveGo's ``gb_sta``) where it states one.
+    Why: the bank's z-gyro bias is observable only while the vehicle turns or accelerates; a
+    prior far tighter than the sensor's turn-on bias keeps the estimate short of it over the
+    straight legs between, the heading drifts and the bank ends overconfident (NaveGo imu1,
+    3 deg/s against the default 1.15: eight starts 7.7 deg apart). A motionless span's bias,
+    where there is one, still takes precedence (:func:`coarse_align`)."""
+    v = ((drop.settings.raw or {}).get("imu") or {}).get("gyro_turn_on_bias_deg_h")
+    if isinstance(v, (int, float)) and not isinstance(v, bool) and abs(v) > 0:
+        return GsfNoise(gyro_bias_sigma_rad_s=abs(float(v)) * DEG / 3600.0)
+    return None
+
+
 def heading_start(drop: Drop, imu: Imu, yaw0_rad: float = 0.0) -> HeadingStart:
     """Roll, pitch and yaw at the record's start, the heading found in flight.
 
@@ -147,6 +167,7 @@ def heading_start(drop: Drop, imu: Imu, yaw0_rad: float = 0.0) -> HeadingStart:
             yaw_sigma_max_rad=ALIGN_YAW_SIGMA_DEG * DEG,
             hold_s=ALIGN_HOLD_S,
             yaw0_rad=yaw0_rad,
+            noise=bank_noise(drop),
         )
     except DropError as e:
         return _fallback_heading(drop, imu, f"yaw bank could not run ({e})")
@@ -395,8 +416,8 @@ CV_MAX_FIX_GAP_S = 1.0  # s: a longer interval between fixes is an outage
 CV_MAX_SCALE = 1.0e4  # variance: at most 100x the densities
 CV_ITERATIONS = 4  # bisections after the bracket
 CV_BRACKET = 8.0  # factor between the bracketing trials
-CV_TOLERANCE = 0.1
-CHI2_1_MEDIAN = 0.454936423119572  # median of chi-square with one degree of freedom  # |log| of the normalised error ratio accepted as 1
+CV_TOLERANCE = 0.1  # |log| of the normalised error ratio accepted as 1
+CHI2_1_MEDIAN = 0.454936423119572  # median of chi-square with one degree of freedom
 
 
 def cv_mask(t_fix: np.ndarray) -> np.ndarray:
@@ -447,9 +468,6 @@ def withheld_position_nis(smooth, fixes, mask: np.ndarray, lever_b) -> tuple[flo
     ``e_i^2 / (sigma_i^2 + R_i)`` over the fixes in ``mask`` and the three axes, over that of
     chi-square with one degree of freedom, and the number of fixes: 1 when the smoother's
     covariance across a withheld span is right."""
-    from .._core.rotation import dcm_from_quat
-    from .._estimation.gps import position_difference_n, sigma3
-
     m = np.asarray(mask, bool) & np.isfinite(np.asarray(fixes.t))
     if not m.any():
         return math.nan, 0
@@ -461,17 +479,18 @@ def withheld_position_nis(smooth, fixes, mask: np.ndarray, lever_b) -> tuple[flo
     k, idx = k[ok], np.flatnonzero(m)[ok]
     if not k.size:
         return math.nan, 0
-    llh = jnp.stack(
-        [jnp.asarray(fixes.lat_rad)[idx], jnp.asarray(fixes.lon_rad)[idx],
-         jnp.asarray(fixes.h_m)[idx]], axis=-1
-    )
-    import jax
-
-    d = jax.vmap(position_difference_n)(
-        llh, jnp.asarray(nav.lat_rad)[k], jnp.asarray(nav.lon_rad)[k], jnp.asarray(nav.h_m)[k]
-    )
-    C = dcm_from_quat(jnp.asarray(nav.q_nb)[k])
-    e = np.asarray(d) - np.asarray(jnp.einsum("kij,j->ki", C, jnp.asarray(lever_b)))
+    # fix minus antenna, NED at the solution (position_difference_n's first order, in NumPy:
+    # a handful of array operations instead of a traced vmap per check pass)
+    lat, lon, h = (np.asarray(x, np.float64)[k] for x in (nav.lat_rad, nav.lon_rad, nav.h_m))
+    R_M, R_N = (np.asarray(x) for x in radii(lat))
+    dlon = np.remainder(np.asarray(fixes.lon_rad)[idx] - lon + np.pi, 2.0 * np.pi) - np.pi
+    d = np.column_stack([
+        (np.asarray(fixes.lat_rad)[idx] - lat) * (R_M + h),
+        dlon * (R_N + h) * np.cos(lat),
+        -(np.asarray(fixes.h_m)[idx] - h),
+    ])
+    C = np.asarray(dcm_from_quat(jnp.asarray(nav.q_nb)[k]))
+    e = d - C @ np.asarray(lever_b, np.float64)
     sig = np.asarray(smooth.sigma)[k, 0:3]
     r = np.asarray(sigma3(fixes.pos_sigma_m, int(np.asarray(fixes.t).size)))[idx]
     z2 = e**2 / (sig**2 + r**2)
