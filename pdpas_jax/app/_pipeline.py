@@ -34,8 +34,6 @@ the filter estimates them in flight.
 from __future__ import annotations
 
 import argparse
-import importlib
-import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -305,56 +303,11 @@ def write_outputs(
     return report
 
 
-#: Libraries the outputs need and the processing does not, with more than a second of import
-#: between them: `process_command` imports them in a thread while the drop is processed.
-OUTPUT_LIBRARIES = ("scipy.signal", "matplotlib.figure", "matplotlib.backends.backend_agg")
-
-
-def _warm_figures() -> None:
-    """Draw one small figure (not written): Matplotlib's first drawing in a process loads the
-    fonts, their glyph caches and the PNG writer, a fixed cost the first real figure would pay."""
-    import io
-
-    from ._plotting import figure_legend, new_figure, save_figure
-
-    fig, axes = new_figure(1, size=(3.0, 2.0))
-    axes[0, 0].plot([0.0, 1.0], [0.0, 1.0], label="warm-up")
-    axes[0, 0].set_ylabel("y, m")
-    axes[0, 0].set_xlabel("time, s")
-    fig.suptitle("warm-up")
-    figure_legend(fig, *axes[0, 0].get_legend_handles_labels())
-    save_figure(fig, io.BytesIO())
-
-
-def prefetch_outputs(modules=OUTPUT_LIBRARIES) -> threading.Thread:
-    """Import ``modules`` and warm Matplotlib up in a background thread; join it before the
-    outputs are written (Matplotlib is not thread-safe: the two never draw at once).
-
-    The processing spends much of its time in compiled XLA programs, which release the GIL: a
-    second thread's imports run alongside at little cost to it. Only third-party libraries
-    that never import this package are imported here (no import cycle with the main thread
-    can form); a failure is left to the main thread, whose own import or figure reports it.
-    """
-
-    def run() -> None:
-        try:
-            for name in modules:
-                importlib.import_module(name)
-            _warm_figures()
-        except Exception:  # the main thread meets the same problem where it is reported
-            return
-
-    thread = threading.Thread(target=run, name="pdpas-prefetch-outputs", daemon=True)
-    thread.start()
-    return thread
-
-
 def process_command(args: argparse.Namespace) -> int:
     """``pdpas process DROP --out OUT [--method best|paper] [--compare]``."""
 
     check_memory(args.drop, methods=3 if args.compare else 1, what="this drop")
     t0 = time.perf_counter()
-    prefetch = prefetch_outputs()
     print(f"pdpas process {args.drop}")
     log = StepLog(print)
     # Gaps are left in the record (allow_gaps) and bridged by process_drop: up to 10 s with a
@@ -374,7 +327,6 @@ def process_command(args: argparse.Namespace) -> int:
     # All or nothing: every file is written into a staging folder inside OUT and moved into
     # place under OUT's lock at the end (a killed run leaves the previous complete outputs;
     # docs/outputs.md), as the campaign does.
-    prefetch.join()  # before any figure is drawn here (it is long done by now)
     with OutputSet(out, "process", say=print) as outs:
         write_outputs(result, outs.stage, primary, log, getattr(args, "crs", None))
         retarget_report(outs.stage, out)
