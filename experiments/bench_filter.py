@@ -4,7 +4,9 @@ filter (``_estimation/multirate.py``) at several decimations, 15 and 27 states, 
 simulated short CDS drop (tactical IMU, 200 Hz). Also the multi-rate 15-state solution's
 largest difference from the reference (position, m; sigma, relative), which chooses the rate.
 
-Run: ``python experiments/bench_filter.py [--repeats 5]`` (pins XLA to one thread).
+Run: ``python experiments/bench_filter.py [--repeats 5]`` (pins XLA to one thread). Times are
+the median CPU seconds of a call (one thread, so the time on one core) next to its wall time,
+with the load average at the start and the end.
 Writes ``experiments/results/bench_filter.json``.
 """
 
@@ -35,13 +37,17 @@ from _common import print_table, target, write_results  # noqa: E402
 
 
 def _median_time(fn, args, repeats):
+    """Median CPU seconds of this process per call (XLA pinned to one thread: the time on one
+    core, which a loaded shared machine inflates far less than the wall time) and median wall
+    seconds, after a compiling call."""
     jax.block_until_ready(fn(*args))  # compile
-    times = []
+    cpu, wall = [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         jax.block_until_ready(fn(*args))
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times))
+        cpu.append(time.process_time() - c0)
+        wall.append(time.perf_counter() - t0)
+    return float(np.median(cpu)), float(np.median(wall))
 
 
 def main() -> None:
@@ -79,7 +85,8 @@ def main() -> None:
 
         return run
 
-    t_ref = _median_time(reference, (cov15,), args_cli.repeats)
+    load_start = os.getloadavg()
+    t_ref, wall_ref = _median_time(reference, (cov15,), args_cli.repeats)
     _, s_ref = reference(cov15)
     n = inp.n
     o = (float(s_ref.nav.lat_rad[0]), float(s_ref.nav.lon_rad[0]), float(s_ref.nav.h_m[0]))
@@ -92,6 +99,7 @@ def main() -> None:
             "filter": "IMU rate, 15 states (reference)",
             "decimation": 1,
             "us_per_sample": t_ref / n_samples * 1e6,
+            "us_per_sample_wall": wall_ref / n_samples * 1e6,
             "pos_diff_m": 0.0,
             "sigma_rel_max": 0.0,
         }
@@ -99,11 +107,12 @@ def main() -> None:
     for K in (5, 10, 20):
         fn = multirate(K)
         for name, cov in (("15 states", cov15), ("27 states", cov27)):
-            t = _median_time(fn, (cov,), args_cli.repeats)
+            t, wall = _median_time(fn, (cov,), args_cli.repeats)
             row = {
                 "filter": f"multi-rate, {name}",
                 "decimation": K,
                 "us_per_sample": t / n_samples * 1e6,
+                "us_per_sample_wall": wall / n_samples * 1e6,
             }
             if name == "15 states":
                 _, s = fn(cov)
@@ -119,14 +128,14 @@ def main() -> None:
     )
     targets = [
         target(
-            "filter+smoother, multi-rate 27 states at 20 Hz",
+            "filter+smoother, multi-rate 27 states at 20 Hz (CPU, one thread)",
             best["us_per_sample"],
             2.0,
             "us/sample",
             True,
         ),
         target(
-            "filter+smoother, multi-rate 15 states at 20 Hz",
+            "filter+smoother, multi-rate 15 states at 20 Hz (CPU, one thread)",
             best15["us_per_sample"],
             2.0,
             "us/sample",
@@ -142,6 +151,9 @@ def main() -> None:
         samples=n_samples,
         reference_us_per_sample=t_ref / n_samples * 1e6,
         repeats=args_cli.repeats,
+        timing_note="us_per_sample: median CPU seconds per call / samples, XLA on one thread; "
+        "us_per_sample_wall: the median wall time, inflated by other jobs on the machine",
+        load_average_start_end=[load_start, os.getloadavg()],
     )
 
 

@@ -14,9 +14,11 @@ import argparse
 import json
 import os
 import resource
+import statistics
 import subprocess
 import sys
 import tempfile
+import time
 from functools import partial
 from pathlib import Path
 
@@ -124,6 +126,20 @@ def first_call_fresh_process(cache: str | None = None) -> tuple[float, float]:
     return float(wall), float(cpu)
 
 
+def median_wall_cpu(fn, repeats: int) -> tuple[float, float]:
+    """Median wall and CPU seconds (this process, all threads) of ``fn()``, after a warm-up
+    call. On a shared, loaded machine the CPU time is the steadier measure; numba's loop is
+    single-threaded, XLA may use more than one thread, so both are reported."""
+    jax.block_until_ready(fn())
+    wall, cpu = [], []
+    for _ in range(repeats):
+        t0, c0 = time.perf_counter(), time.process_time()
+        jax.block_until_ready(fn())
+        wall.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    return statistics.median(wall), statistics.median(cpu)
+
+
 def numba_reference(s0: pj.NavState, imu: pj.Imu, repeats: int):
     """The numba loop's trajectory and median seconds (after its compilation), or ``None``
     without numba."""
@@ -135,7 +151,7 @@ def numba_reference(s0: pj.NavState, imu: pj.Imu, repeats: int):
     args = [np.asarray(x) for x in (imu.t, imu.dtheta_b, imu.dv_b, s0.q_nb, s0.v_n)]
     args += [float(s0.lat_rad), float(s0.lon_rad), float(s0.h_m)]
     out = strapdown_numba(*args)  # compiles
-    return out, median_time(lambda: strapdown_numba(*args), repeats)
+    return out, median_wall_cpu(lambda: strapdown_numba(*args), repeats)
 
 
 def max_relative(a: pj.NavState, ref) -> dict:
@@ -223,37 +239,54 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as cache:
         first_call_fresh_process(cache)  # fills the cache
         first_warm = first_call_fresh_process(cache)
+    load_start = os.getloadavg()
     seq, _ = make_functions("sequential")
     par, _ = make_functions("parallel")
-    t_seq = median_time(lambda: seq["forward"](s0, imu), repeats)
-    t_par = median_time(lambda: par["forward"](s0, imu), repeats)
-    t_grad = median_time(lambda: par["value_and_grad"](zero, s0, imu), repeats)
-    t_seq_grad = median_time(lambda: seq["value_and_grad"](zero, s0, imu), repeats)
+    t_seq, c_seq = median_wall_cpu(lambda: seq["forward"](s0, imu), repeats)
+    t_par, c_par = median_wall_cpu(lambda: par["forward"](s0, imu), repeats)
+    t_grad, c_grad = median_wall_cpu(lambda: par["value_and_grad"](zero, s0, imu), repeats)
+    t_seq_grad, c_seq_grad = median_wall_cpu(lambda: seq["value_and_grad"](zero, s0, imu), repeats)
     ref = numba_reference(s0, imu, repeats)
     agreement = {}
     if ref is not None:
-        ref_traj, t_numba = ref
+        ref_traj, (t_numba, c_numba) = ref
         agreement = {
             m: max_relative(pj.mechanize(s0, imu, method=m), ref_traj)
             for m in ("sequential", "parallel")
         }
         print("max relative difference from the numba loop:", json.dumps(agreement, indent=1))
-    for method, kind, sec in (
-        ("sequential", "forward", t_seq),
-        ("parallel", "forward", t_par),
-        ("sequential", "value_and_grad", t_seq_grad),
-        ("parallel", "value_and_grad", t_grad),
-        *((("numba", "forward", t_numba),) if ref is not None else ()),
+    for method, kind, sec, cpu in (
+        ("sequential", "forward", t_seq, c_seq),
+        ("parallel", "forward", t_par, c_par),
+        ("sequential", "value_and_grad", t_seq_grad, c_seq_grad),
+        ("parallel", "value_and_grad", t_grad, c_grad),
+        *((("numba", "forward", t_numba, c_numba),) if ref is not None else ()),
     ):
         rows.append(
             dict(
-                method=method, kind=kind, batch=1, samples=n10, seconds=sec, samples_per_s=n10 / sec
+                method=method,
+                kind=kind,
+                batch=1,
+                samples=n10,
+                seconds=sec,
+                cpu_seconds=cpu,
+                samples_per_s=n10 / sec,
             )
         )
     print()
     print_table(
         rows,
-        ["method", "kind", "batch", "samples", "seconds", "samples_per_s", "compile_s", "peak_mb"],
+        [
+            "method",
+            "kind",
+            "batch",
+            "samples",
+            "seconds",
+            "cpu_seconds",
+            "samples_per_s",
+            "compile_s",
+            "peak_mb",
+        ],
     )
     targets = [
         target(
@@ -291,6 +324,20 @@ def main() -> None:
                 "sequential forward speed / numba loop (10 min)", t_numba / t_seq, 1.0, "x", False
             ),
             target(
+                "parallel forward speed / numba loop, CPU seconds (10 min)",
+                c_numba / c_par,
+                1.0,
+                "x",
+                False,
+            ),
+            target(
+                "sequential forward speed / numba loop, CPU seconds (10 min)",
+                c_numba / c_seq,
+                1.0,
+                "x",
+                False,
+            ),
+            target(
                 "parallel trajectory vs numba loop, max relative difference",
                 max(agreement["parallel"].values()),
                 1e-8,
@@ -303,7 +350,9 @@ def main() -> None:
         targets,
         first_call_with_warm_cache_wall_cpu_s=first_warm,
         numba_agreement=agreement,
-        machine_note="shared 2-core machine (other jobs running): medians of repeats",
+        machine_note="shared 2-core machine (other jobs running): medians of repeats; "
+        "wall and CPU seconds (all threads of this process) in the same process",
+        load_average_start_end=[load_start, os.getloadavg()],
         rows=rows,
         peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
     )
