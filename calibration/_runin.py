@@ -174,6 +174,21 @@ def _skew(w: np.ndarray) -> np.ndarray:
     )
 
 
+def _correlation_time(res: np.ndarray) -> float:
+    """Integrated autocorrelation time (in samples) of the (n, 3) residuals,
+    ``1 + 2 sum_k rho_k`` up to the first negative lag (axes pooled): how many samples hold one
+    independent error (a smooth bus velocity, an accelerometer bias wandering over the window)."""
+    r0 = res - res.mean(0)
+    c0 = max(float(np.sum(r0 * r0)), 1e-30)
+    tau = 1.0
+    for k in range(1, r0.shape[0] // 4):
+        rho = float(np.sum(r0[k:] * r0[:-k])) / c0
+        if rho <= 0.0:
+            break
+        tau += 2.0 * rho
+    return tau
+
+
 def _dcm_from_rpy(rpy: np.ndarray) -> np.ndarray:
     """NumPy ``pj.dcm_from_rpy`` (3-2-1, ``C_nb = Rz Ry Rx``) for (..., 3) angles."""
     cr, sr = np.cos(rpy[..., 0]), np.sin(rpy[..., 0])
@@ -199,6 +214,9 @@ def fit_load_station(
     prior_sigma_m: float = 0.5,
     tilt_sigma_rad: float = np.deg2rad(1.0),
     bias_sigma_m_s2: float = 0.03,
+    gyro_bias_sigma_rad_s: float = 0.0,
+    gyro_scale_sigma: float = 0.0,
+    accel_scale_sigma: float = 0.0,
     gate_sigmas: float = 5.0,
     min_samples: int = 200,
 ) -> LoadStation | None:
@@ -219,8 +237,9 @@ def fit_load_station(
     axis). The aircraft's pitch and yaw rates (the ramp-out attitude change, turbulence) make
     the along-track component observable; with a steady aircraft the data say nothing and the
     prior is returned unchanged, with its sigma. The velocity noise is the fit's residual,
-    inflated by its lag-one autocorrelation (a bus velocity from an INS blend is smooth: fewer
-    independent samples than bus words).
+    inflated by its integrated autocorrelation time (a bus velocity from an INS blend is smooth,
+    a poor accelerometer's bias wanders within the window: fewer independent samples than bus
+    words), which also shrinks the fit to the prior where the model does not hold.
 
     Args:
         drop: with ``bus1553`` and the IMU record covering the run-in.
@@ -230,6 +249,12 @@ def fit_load_station(
             uncertain: the load must still sit at its station).
         prior_sigma_m: m, 1-sigma per axis of the stated offset.
         tilt_sigma_rad: rad, 1-sigma of the payload's tilt error (prior of ``dpsi``).
+        bias_sigma_m_s2: m/s^2, 1-sigma of the accelerometer bias (body frame).
+        gyro_bias_sigma_rad_s, gyro_scale_sigma, accel_scale_sigma: 1-sigmas of the sensor's
+            gyro bias and the scale-factor errors (the datasheet class): estimated with the
+            offset (columns of the fit, to first order about the stated offset), so that a
+            poor sensor's errors widen the offset's covariance instead of biasing it; zero:
+            left out.
         gate_sigmas: a fitted offset further than this from the prior (in the prior's and the
             fit's sigmas) means the model does not hold (a load not rigid in the aircraft, a
             bad bus word): None.
@@ -297,9 +322,28 @@ def fit_load_station(
     H[:, :, 6:9] = (tj - t0)[:, None, None] * np.eye(3)
     H[:, :, 9:12] = Aj
     H[:, :, 12:15] = -Bj
-    H = H.reshape(-1, 15)
+    # The sensor's own errors, to first order about the stated offset: a gyro bias or scale
+    # error b changes the rate by C_rig b (resp. C_rig diag(w_b) s), the swing by
+    # -C_na [r x] C_rig b; an accelerometer scale error the integrated velocity by
+    # sum C_nb diag(dv) s.
+    sw = -C_na @ _skew(np.broadcast_to(prior, (n, 3))) @ C_rig
+    dvs = np.where(inside[:, None, None], C_nb * dv[:, None, :], 0.0)
+    S_c = np.cumsum(dvs, 0)
+    Sj = np.stack([np.interp(tj, ti, S_c[:, i, j]) for i in range(3) for j in range(3)], -1)
+    extra, sig_extra = [], []
+    for cols, sigma in (
+        (sw, gyro_bias_sigma_rad_s),
+        (sw * w_b[:, None, :], gyro_scale_sigma),
+        (-Sj.reshape(-1, 3, 3), accel_scale_sigma),
+    ):
+        if sigma > 0:
+            extra.append(cols)
+            sig_extra.append(np.full(3, sigma))
+    H = np.concatenate([H, *extra], axis=2) if extra else H
+    n_x = H.shape[2]
+    H = H.reshape(-1, n_x)
     # Priors: the stated offset, the tilt; the velocity and acceleration offsets free.
-    x0 = np.concatenate([prior, np.zeros(12)])
+    x0 = np.concatenate([prior, np.zeros(n_x - 3)])
     p_inv = np.diag(
         np.concatenate(
             [
@@ -307,6 +351,7 @@ def fit_load_station(
                 np.full(6, 1e-8),
                 np.full(3, tilt_sigma_rad**-2),
                 np.full(3, bias_sigma_m_s2**-2),
+                *(np.asarray(x) ** -2 for x in sig_extra),
             ]
         )
     )
@@ -319,10 +364,12 @@ def fit_load_station(
     x, _ = solve(0.03**2)
     res = (y - H @ x).reshape(n, 3)
     var = float(np.mean(res**2))
-    r0 = res - res.mean(0)
-    rho = float(np.sum(r0[1:] * r0[:-1]) / max(np.sum(r0 * r0), 1e-30))
-    rho = min(max(rho, 0.0), 0.99)
-    x, cov = solve(var * (1.0 + rho) / (1.0 - rho))
+    # The white level from consecutive samples; a residual larger than it holds an error the
+    # model does not (a wandering bias, a load not rigid in the aircraft): the variance is
+    # scaled by that ratio too, which shrinks the fit to the prior where the model fails.
+    white2 = 0.5 * float(np.mean(np.diff(res, axis=0) ** 2))
+    excess = max(var / max(white2, 1e-12), 1.0)
+    x, cov = solve(var * _correlation_time(res) * excess)
     r, cov_r = x[0:3], cov[0:3, 0:3]
     if np.any(np.abs(r - prior) > gate_sigmas * np.sqrt(prior_sigma_m**2 + np.diag(cov_r))):
         return None

@@ -20,7 +20,7 @@ from .._core.state import Imu, NavState
 from .._data.drop import Drop
 from .._data.fixes import origin_of
 from ._records import _interp_table
-from ._sensor_model import noise_spec
+from ._sensor_model import noise_spec, sensor_prior, turn_on_priors
 from ._steps import StepLog
 
 # The 1553 antenna position's 1-sigma (NED, m) the aircraft IC states (the default of
@@ -78,8 +78,23 @@ def aircraft_initial_conditions(
         drop, t_bus, window_s=RUNIN_WINDOW_S, bus_position_sigma_m=BUS_POSITION_SIGMA_M
     )
     station = None
+    prior = sensor_prior(drop)
+    gyro_instability = drop.settings.gyro_bias_instability_deg_h
+    accel_instability = drop.settings.accel_bias_instability_mg
+    turn_on_g, turn_on_a = turn_on_priors(
+        drop,
+        np.deg2rad(10.0 if gyro_instability is None else gyro_instability) / 3600.0,
+        (0.5 if accel_instability is None else accel_instability) * 9.80665e-3,
+    )
     fit = cal.fit_load_station(
-        drop, t_bus, np.asarray(ic.rigging_rpy), prior_sigma_m=OFFSET_SIGMA_M
+        drop,
+        t_bus,
+        np.asarray(ic.rigging_rpy),
+        prior_sigma_m=OFFSET_SIGMA_M,
+        bias_sigma_m_s2=turn_on_a,
+        gyro_bias_sigma_rad_s=turn_on_g,
+        gyro_scale_sigma=prior.gyro_scale,
+        accel_scale_sigma=prior.accel_scale,
     )
     if fit is not None:
         C_na = np.asarray(ic.C_na, np.float64)
