@@ -61,11 +61,12 @@ def main():
             row.update(fit_s=d["fit_seconds"], converged=d["converged"],
                        iterations=d["iterations"],
                        fit_alone_s=alone.solutions["fit"].diagnostics["fit_seconds"],
+                       fit_alone_cpu_s=alone.solutions["fit"].diagnostics["fit_cpu_seconds"],
                        process_fit_s=fit_alone[0], process_fit_cpu_s=fit_alone[1])  # fmt: skip
             rows.append(row)
             print(row)
-    print_table(rows, ["preset", "seed", "best_h_m", "fit_h_m", "best_v_m", "fit_v_m", "fit_s",
-                       "converged", "iterations"])  # fmt: skip
+    print_table(rows, ["preset", "seed", "best_h_m", "fit_h_m", "best_v_m", "fit_v_m",
+                       "fit_alone_s", "fit_alone_cpu_s", "converged", "iterations"])  # fmt: skip
     targets = []
     for preset in args.presets:
         sel = [r for r in rows if r["preset"] == preset]
@@ -76,7 +77,9 @@ def main():
         target("fit_whole_drop_warm_s_median", float(np.median([r["fit_alone_s"] for r in rows])),
                2.0, "s", True)
     )
-    write_results(__file__, targets, rows=rows)
+    # beside the wall-time target: the same fits' CPU seconds (the machine may be shared)
+    cpu_median = float(np.median([r["fit_alone_cpu_s"] for r in rows]))
+    write_results(__file__, targets, rows=rows, fit_whole_drop_warm_cpu_s_median=cpu_median)
 
 
 if __name__ == "__main__":

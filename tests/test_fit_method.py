@@ -25,13 +25,21 @@ def _pre_gps(res, m, q):
 
 def test_fit_converges_and_stays_within_metres_before_gps(result):
     """The fit's pre-GPS position error on a tactical drop (exit to GPS acquisition, against
-    truth): a few metres (measured 1.3-1.9 m horizontal, 2.5-3.4 m vertical on two other
-    seeds, experiments/fit_method.py; the best method 0.7-1.0 m and 0.4-0.5 m: the issue's
-    1.5x target is not met on this preset)."""
+    truth): within a few metres (measured 1.1-1.2 m horizontal, 0.7-1.6 m vertical on two other
+    seeds since the run-in start, experiments/fit_method.py; the best method 0.8-0.9 m and
+    0.4-0.5 m: the issue's 1.5x target is met horizontally, not vertically, on this preset)."""
     d = result.solutions["fit"].diagnostics
     assert d["converged"], d
-    assert _pre_gps(result, "fit", "pos_horiz_m") < 3.0
-    assert _pre_gps(result, "fit", "pos_vert_m") < 5.0
+    assert _pre_gps(result, "fit", "pos_horiz_m") < 2.0
+    assert _pre_gps(result, "fit", "pos_vert_m") < 2.5
+
+
+def test_fit_recovers_the_antenna_to_load_station_offset(result, sim):
+    """The offset is fitted from the run-in antenna (bus and re-broadcast fixes blended): within
+    3 sigma of the simulator's true offset on every axis."""
+    f = result.solutions["fit"].fitted["antenna_to_load_station_m"]
+    err = np.abs(np.asarray(f["value"]) - np.asarray(sim.truth["antenna_to_load_station_m"]))
+    assert np.all(err < 3.0 * np.asarray(f["sigma"])), (err, f["sigma"])
 
 
 def test_fit_recovers_the_lever_arm_and_scale_factors_within_3_sigma(result, sim):

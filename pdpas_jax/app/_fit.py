@@ -13,8 +13,8 @@ positions from GPS acquisition after exit to impact:
   :func:`runin_anchor`), as the best method starts;
 * cubic B-spline biases on all six channels, knots every :data:`KNOT_SPACING_S`, tied to the
   stationary span's biases (their sigmas) and smoothed by the IMU specification;
-* scale factors and the six misalignments of each triad (the datasheet class's sigmas, or
-  tighter after ``--calibration`` removed the unit's own);
+* scale factors and the six misalignments of each triad (the datasheet class's sigmas, also
+  after ``--calibration`` removed the unit's own: the unit's residual sigmas are not passed on);
 * the GPS lever arm (drop.toml's prior, 0.1 m) and a constant GPS position offset.
 
 The solution is the fitted forward mechanization from the start (first motion minus the
@@ -136,11 +136,11 @@ def fit_problem(drop: Drop, prep: Prepared, events: Events) -> tuple[cal.JointPr
 def run_fit(drop: Drop, prep: Prepared, log: StepLog) -> Solution:
     """The fit method's :class:`Solution` (module docstring)."""
     problem, n = fit_problem(drop, prep, prep.events)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     fit = log.run("fit: whole-drop joint fit (ICs, bias splines, scale, misalignment, lever)",
                   cal.fit_joint, problem, FIT_CONFIG)  # fmt: skip
     jax.block_until_ready(fit.trajectory)
-    seconds = time.perf_counter() - t0
+    seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
     nav = trim(fit.trajectory, n)
     # The fitted start precedes the stated first motion by the pre-roll (finish_drop cuts it).
     k_fm = int(np.searchsorted(np.asarray(prep.imu.t), drop.settings.first_motion))
@@ -173,5 +173,7 @@ def run_fit(drop: Drop, prep: Prepared, log: StepLog) -> Solution:
         "fixes": int(np.sum(np.asarray(problem.fixes.weight) > 0)),
         "spline_knots": int(problem.coef0.shape[0]),
         "fit_seconds": round(seconds, 4),
+        # all threads' CPU seconds: on a shared machine the wall time counts the waits too
+        "fit_cpu_seconds": round(cpu, 4),
     }
     return Solution("fit", nav, None, fitted, diagnostics)
