@@ -148,8 +148,6 @@ def run(drop: pj.Drop, withheld=(), yaw0_deg: float = 0.0) -> dict:
         within = np.abs(e) <= 2.0 * np.hypot(rel, factor * fix_sig)
         return {
             "t": gt,
-            "e_ned": e,
-            "sigma_ned": np.hypot(rel, factor * fix_sig),
             "horiz": np.hypot(e[:, 0], e[:, 1]),
             "vert": np.abs(e[:, 2]),
             "vel": np.linalg.norm(vel - g[["vn", "ve", "vd"]].to_numpy(), axis=1),

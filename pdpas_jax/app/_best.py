@@ -223,7 +223,7 @@ def _passes(log: StepLog, label: str, run, args: tuple, dec: int, *, adapt: bool
     if adapt:  # flights: the process noise checked on the record's withheld fixes
         fx = fixes0 if fixes is None else fixes
 
-        def run_pass(f, noise, gate=False):  # no gate across the check's outages
+        def run_pass(f, noise, gate=not gate_lifted):
             a = (*args[:3], f, noise, *args[5:])
             return run(*a, gate=gate, decimation=dec, **kw)
 

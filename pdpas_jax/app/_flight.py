@@ -515,8 +515,9 @@ def process_noise_scale(run_pass, fixes, noise, lever_b) -> tuple[float, dict]:
     """One factor on the IMU process noise (variance, all densities alike), estimated from the
     record: GPS withheld in windows (:func:`cv_mask`) and the smoother's positions across them
     compared with the withheld fixes, normalised by the smoother's own sigma and the fixes'
-    R (:func:`withheld_position_nis`). The factor is the one that brings that ratio to 1
-    (bracketed by factors of :data:`CV_BRACKET`, then bisected in log); raised only, like
+    R (:func:`withheld_position_nis`). The factor is the smallest one tried at which that
+    ratio is at most 1 (bracketed by factors of :data:`CV_BRACKET`, then bisected in log to
+    within :data:`CV_TOLERANCE`: a handful of passes); raised only, like
     :func:`pdpas_jax._estimation.noise_id.innovation_scale`.
 
     Why: a filter fusing 5 Hz fixes sees, in its one-step innovations, only the receiver's
@@ -560,7 +561,7 @@ def process_noise_scale(run_pass, fixes, noise, lever_b) -> tuple[float, dict]:
         return 1.0, {**info, "scale": 1.0, "ratio": r, "trace": trace}
     # bracket the crossing (the ratio falls as the process noise grows), then bisect in log:
     # robust where the ratio, a median over a few windows, is not smooth in the scale
-    lo, hi = 0.0, None  # log scale
+    lo, hi = 0.0, None  # log scale: ratio(lo) > 1 >= ratio(hi)
     while hi is None and trace[-1][0] < CV_MAX_SCALE:
         s = min(trace[-1][0] * CV_BRACKET, CV_MAX_SCALE)
         r = ratio(s)
@@ -568,13 +569,24 @@ def process_noise_scale(run_pass, fixes, noise, lever_b) -> tuple[float, dict]:
             hi = math.log(s)
         else:
             lo = math.log(s)
+    if hi is None:  # the largest scale still short: use it, and say so
+        s, r = trace[-1]
+        return float(s), {**info, "scale": float(s), "ratio": float(r), "trace": trace,
+                          "note": "capped at CV_MAX_SCALE"}
+    r_hi = trace[-1][1]
     for _ in range(CV_ITERATIONS):
-        if hi is None or hi - lo < 2.0 * CV_TOLERANCE:
+        if hi - lo < 2.0 * CV_TOLERANCE or r_hi >= math.exp(-CV_TOLERANCE):
             break
-        r = ratio(math.exp(0.5 * (lo + hi)))
-        if abs(math.log(r)) <= CV_TOLERANCE:
-            break
-        lo, hi = (0.5 * (lo + hi), hi) if r > 1.0 else (lo, 0.5 * (lo + hi))
-    best = min(trace, key=lambda sr: abs(math.log(sr[1])) if math.isfinite(sr[1]) else 1e9)
-    return float(best[0]), {**info, "scale": float(best[0]), "ratio": float(best[1]),
-                            "trace": [[float(a), float(b)] for a, b in trace]}
+        mid = 0.5 * (lo + hi)
+        r = ratio(math.exp(mid))
+        if r <= 1.0:
+            hi, r_hi = mid, r
+        else:
+            lo = mid
+    # the upper end of the bracket: the smallest scale tried whose sigma covers the errors
+    return float(math.exp(hi)), {
+        **info,
+        "scale": float(math.exp(hi)),
+        "ratio": float(r_hi),
+        "trace": [[float(a), float(b)] for a, b in trace],
+    }
