@@ -6,6 +6,7 @@ Records:
   truth, so the eight starts must agree. Gyro bias from the motionless span before take-off.
 * NaveGo's synthetic set (``imu1`` ADIS16405, ``imu2`` ADIS16488), first 150 s, without
   ``ini_align``: errors against ``ref.mat``, and :func:`coarse_align`'s start time and attitude.
+  The bank's gyro-bias prior is the set's stated turn-on bias (``gb_sta``).
 
 Targets: every heading start converges (yaw spread at the end <= 2 deg) on each record; NaveGo's
 coarse-alignment yaw error <= 5 deg (a few degrees: the GPS-track heading was 113 deg off).
@@ -152,8 +153,9 @@ def navego_pipeline(name, seconds=150.0):
     """The whole flight chain (``process_drop``, ``kind = "flight"``, ``ini_align`` removed)
     from each of the eight first heading hypotheses: the bank hands its heading to the main
     filter once known, which estimates the gyro biases with every fix; the end yaw must agree.
-    (The bank alone, above, carries a 3 deg/s z-gyro bias on imu1, beyond its consumer prior
-    of about 1 deg/s, and its heading wanders by ~10 deg with that estimate.)"""
+    (The bank alone, above, is given imu1's stated 3 deg/s turn-on gyro bias as its prior,
+    as the chain gives it from the drop's ``gyro_turn_on_bias_deg_h``; with its consumer
+    default of 1.15 deg/s it ended 7.7 deg apart over the eight starts.)"""
     import dataclasses
     import warnings
 

@@ -18,6 +18,11 @@ loaded with ``allow_gaps=True`` and processed as it comes (``kind = "flight"``).
 * NaveGo's synthetic set without its stated alignment (``ini_align`` removed, processed as a
   flight): yaw error at the end against ``ref.mat``.
 
+The flight chain scales its IMU process noise from the record's own withheld fixes
+(``gps_noise_scale.process_noise`` in the diagnostics, quoted in ``all_gps``); in the withheld
+runs that check sees only the fixes left, in windows of its own placed inside uninterrupted
+fixes (so never across the study's windows).
+
 The log's licence (BSD 3-clause, Lorenz Meier; ``../shared/data/px4-log376/LICENSE``) travels
 with everything derived from it: the results JSON quotes it in ``data_licence``.
 
