@@ -41,6 +41,7 @@ import pdpas_jax as pj
 
 from .._core.errors import DropError
 from .._estimation.allan import allan_deviation, noise_from_allan
+from ._initial import RUNIN_WINDOW_S
 from ._prepare import prepare_drop
 from ._records import SHAPE_BUCKET, pad_imu
 from ._sensor_model import sensor_prior
@@ -99,13 +100,23 @@ def _joint_problem(drop: pj.Drop, prep, length: int, n_fix: int) -> cal.JointPro
             file=s.aircraft_file or "bus1553.csv",
         )
     t_fm = s.first_motion
-    ic = cal.aircraft_initial_state(drop, t_fm)
+    # the aircraft antenna from the whole run-in (bus and re-broadcast fixes), as the best and
+    # fit methods start: one bus sample is metres off, and the fit's offsets took it
+    ic = cal.aircraft_initial_state(drop, t_fm, runin_window_s=RUNIN_WINDOW_S)
     imu = cal.imu_from_drop(drop, t_fm)
     n = int(imu.t.shape[0])
     imu, _ = pad_imu(imu, length=length)
-    t_from = (prep.events.exit if prep.events.exit is not None else t_fm) + 0.5
-    t_end = float(np.asarray(imu.t)[n - 1])
-    fixes = cal.fixes_from_drop(drop, t_from, t_end, size=n_fix)
+    # The payload's own fixes from GPS acquisition to impact, as the fit method takes them
+    # (``_fit.fit_problem``): the rows just after exit can still be the aircraft's
+    # re-broadcast antenna, tens of metres away, and after impact the shock has saturated
+    # the accelerometers; a least-squares fit rejects neither, and the scale factors took both.
+    ev = prep.events
+    if ev.gps_acquired is not None:
+        t_from, after = float(ev.gps_acquired), False
+    else:
+        t_from, after = (ev.exit if ev.exit is not None else t_fm) + 0.5, True
+    t_end = float(np.asarray(imu.t)[n - 1]) if ev.impact is None else float(ev.impact)
+    fixes = cal.fixes_from_drop(drop, t_from, t_end, after=after, size=n_fix)
     g0 = np.asarray(prep.errors.gyro_bias, np.float64)
     a0 = np.asarray(prep.errors.accel_bias, np.float64)
     # The scale-factor and misalignment priors of the drop's datasheet class (what the best
