@@ -118,13 +118,13 @@ def test_runin_needs_fixes_inside_the_bus_record():
     gps = drop.gps.copy()
     gps["lat_deg"] = gps["lat_deg"] + 50.0 / 111_000.0
     assert cal.runin_antenna(dataclasses.replace(drop, gps=gps), t) is None
+    _check_load_station_fit(sim)
 
 
-def test_load_station_fitted_on_the_runin():
+def _check_load_station_fit(sim):
     """The antenna-to-load-station offset from the payload IMU against the 1553 velocity over
     the run-in (the aircraft's pitching makes the along-track offset observable): closer to the
     truth than the stated prior, within 0.3 m along-track; a prior 5 m off is gated (None)."""
-    sim = simulate_drop("cds", "tactical", seed=1, duration="short", rate_hz=100.0)
     drop, truth = sim.drop, sim.truth
     t = drop.settings.first_motion
     ic = cal.aircraft_initial_state(drop, t)
