@@ -7,7 +7,7 @@ import numpy as np
 
 import calibration as cal
 import pdpas_jax as pj
-from pdpas_jax.app._best import receiver_axes
+from pdpas_jax.app._best import correlated_fix_noise, receiver_axes
 from pdpas_jax.app._initial import BUS_POSITION_SIGMA_M, InitialConditions, runin_start
 
 
@@ -62,3 +62,23 @@ def test_receiver_axes_split_the_stated_sigma():
     same, floor0 = receiver_axes(fixes, None)
     assert same is fixes
     np.testing.assert_allclose(floor0, 1.58)
+
+
+def test_correlated_fix_noise_holds_one_correlated_error_per_span():
+    """The receiver's correlated error as its white equivalent: over a span shorter than twice
+    the correlation time the m fixes share one correlated error (their mean is good to it, not
+    to white / sqrt(m)); a longer span is capped at 2 tau / dt fixes per correlated error."""
+    c = np.array([0.5, 0.5, 1.0])
+
+    def fixes(n, dt):
+        t = np.arange(n) * dt
+        return pj.GpsFixes(
+            t, t * 0, t * 0, t * 0, np.zeros((n, 3)), np.full((n, 3), 1.2), np.full((n, 3), 0.05)
+        )
+
+    short = np.asarray(correlated_fix_noise(fixes(4, 1.0), c, 60.0).pos_sigma_m)
+    np.testing.assert_allclose(short**2, np.tile(1.2**2 + 3 * c**2, (4, 1)), rtol=1e-12)
+    # mean of the 4 fixes: variance (1.2^2 - c^2) / 4 + c^2 (white part averaged, correlated not)
+    np.testing.assert_allclose(short[0] ** 2 / 4, (1.2**2 - c**2) / 4 + c**2, rtol=1e-12)
+    long = np.asarray(correlated_fix_noise(fixes(1000, 0.2), c, 60.0).pos_sigma_m)
+    np.testing.assert_allclose(long**2, np.tile(1.2**2 + (600 - 1) * c**2, (1000, 1)), rtol=1e-9)
