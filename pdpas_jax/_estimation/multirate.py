@@ -93,7 +93,7 @@ from jax import Array
 from .._core.imu import SensorErrors
 from .._core.rotation import dcm_from_quat, skew
 from .._core.state import Imu, NavState
-from .._core.strapdown import StepInputs, _step_forward
+from .._core.strapdown import _step_forward, step_inputs
 from .error_dynamics import (
     ATT,
     POS,
@@ -337,62 +337,45 @@ def _inject(nav: NavState, b_g, b_a, sensor, dx: Array, n: int):
 
 
 def _correct(x: Array, bias: Array, dt, M_inv: Array, scale: Array, mis: Array) -> Array:
-    """Calibrated increments ``(K, 3)`` of an epoch, with its (constant) error estimates."""
-    x0 = (x - bias * dt[:, None]) @ M_inv.T
+    x0 = M_inv @ (x - bias * dt)
     return x0 - scale * x0 - jnp.cross(mis, x0)
 
 
-def _epoch_nominal(state: MRState, steps: StepData, n: int):
-    """The nominal trajectory over one epoch's ``K`` steps and the per-step inputs of ``F``.
-
-    Within an epoch the sensor-error estimates are constant (they change only at its end), so
-    everything but the mechanization step itself is vectorised over the epoch's steps: the
-    calibrated increments, their coning and sculling compensation (``step_inputs``'s formulas,
-    with the previous epoch's last increment ahead of the first), the attitude matrices and
-    the sums of ``u``. Only ``_step_forward`` runs in the ``lax.scan``: on a CPU a scan's cost
-    is its number of kernels per step, not their size. Invalid (padding) steps form a suffix
-    of the record, and so of an epoch: they leave the state as it is.
-
-    Returns:
-        ``(navs, nav_end, a_last, u_last, has_prev, acc, acc_w, v_start, w_b, C_pred)``:
-        the state after each step (K,), the state at the epoch's end, the last valid
-        increments, the two sums of ``u`` and, per step, its start velocity, corrected rate
-        and end attitude matrix.
-    """
-    p, nav0 = state.params, state.nav
-    t_start = jnp.concatenate([nav0.t[None], steps.t[:-1]])
-    dt = jnp.where(steps.valid, steps.t - t_start, 1.0)
-    t_end = jnp.where(steps.valid, steps.t, t_start + 1.0)
-    s = state.sensor
-    a = _correct(steps.dtheta_b, state.gyro_bias, dt, p.gyro_matrix_inv, s[0:3], s[6:9])
-    u = _correct(steps.dv_b, state.accel_bias, dt, p.accel_matrix_inv, s[3:6], s[9:12])
-    a_p = jnp.concatenate([jnp.where(state.has_prev, state.dtheta_prev, a[0])[None], a[:-1]])
-    u_p = jnp.concatenate([jnp.where(state.has_prev, state.dv_prev, u[0])[None], u[:-1]])
-    phi = a + jnp.cross(a_p, a) / 12.0
-    dv = u + 0.5 * jnp.cross(a, u) + (jnp.cross(a_p, u) + jnp.cross(u_p, a)) / 12.0
-    inputs = StepInputs(t_start, t_end, dt, phi, dv)
-
-    def body(nav, x):
-        inp, valid = x
-        new = jax.tree.map(lambda x, y: jnp.where(valid, x, y), _step_forward(nav, inp), nav)
-        return new, new
-
-    nav_end, navs = jax.lax.scan(body, nav0, (inputs, steps.valid))
-    q_start = jnp.concatenate([nav0.q_nb[None], navs.q_nb[:-1]])
-    v_start = jnp.concatenate([nav0.v_n[None], navs.v_n[:-1]])
-    C = dcm_from_quat(q_start)
-    w_b, f_b = a / dt[:, None], u / dt[:, None]
-    z = jax.vmap(partial(_inputs_u, n=n))(C, w_b, f_b) * jnp.where(steps.valid, dt, 0.0)[:, None]
-    tau = t_start + 0.5 * dt - nav0.t
-    acc, acc_w = jnp.sum(z, axis=0), jnp.sum(z * tau[:, None], axis=0)
-    # the last valid step's increments (valid steps are a prefix of the epoch)
-    any_valid = jnp.any(steps.valid)
-    last = jnp.maximum(jnp.sum(steps.valid) - 1, 0)
-    a_last = jnp.where(any_valid, a[last], state.dtheta_prev)
-    u_last = jnp.where(any_valid, u[last], state.dv_prev)
-    has_prev = state.has_prev | any_valid
-    C_pred = dcm_from_quat(navs.q_nb)
-    return navs, nav_end, a_last, u_last, has_prev, acc, acc_w, v_start, w_b, C_pred
+def _nominal_step(carry, s: StepData, p: MRParams, n: int):
+    nav, b_g, b_a, sensor, a_prev, u_prev, has_prev, t0, acc, acc_w = carry
+    dt = jnp.where(s.valid, s.t - nav.t, 1.0)
+    t_end = jnp.where(s.valid, s.t, nav.t + 1.0)
+    a = _correct(s.dtheta_b, b_g, dt, p.gyro_matrix_inv, sensor[0:3], sensor[6:9])
+    u = _correct(s.dv_b, b_a, dt, p.accel_matrix_inv, sensor[3:6], sensor[9:12])
+    a_p = jnp.where(has_prev, a_prev, a)
+    u_p = jnp.where(has_prev, u_prev, u)
+    zero3 = jnp.zeros(3)
+    window = Imu(
+        jnp.stack([nav.t - dt, nav.t, t_end]),
+        jnp.stack([zero3, a_p, a]),
+        jnp.stack([zero3, u_p, u]),
+    )
+    inp = jax.tree.map(lambda x: x[1], step_inputs(window))
+    pred = _step_forward(nav, inp)
+    C = dcm_from_quat(nav.q_nb)
+    dt_eff = jnp.where(s.valid, dt, 0.0)
+    tau = nav.t + 0.5 * dt - t0
+    z = _inputs_u(C, a / dt, u / dt, n) * dt_eff
+    new_nav = jax.tree.map(lambda x, y: jnp.where(s.valid, x, y), pred, nav)
+    new = (
+        new_nav,
+        b_g,
+        b_a,
+        sensor,
+        jnp.where(s.valid, a, a_prev),
+        jnp.where(s.valid, u, u_prev),
+        has_prev | s.valid,
+        t0,
+        acc + z,
+        acc_w + z * tau,
+    )
+    out = (new_nav, nav.v_n, C, a / dt, dcm_from_quat(pred.q_nb))
+    return new, out
 
 
 def _fix_measurement(s: StepData, pred: NavState, v_start, C_pred, w_b, dt, lever):
@@ -419,9 +402,22 @@ def _epoch(state: MRState, xs, n: int):
     the epoch's steps and their extra process variance ((K, n) or None)."""
     steps, extra = xs
     p = state.params
-    navs, nav_end, a_last, u_last, has_prev, acc, acc_w, v_start, w_b, C_pred = _epoch_nominal(
-        state, steps, n
+    nu = _n_u(n)
+    carry = (
+        state.nav,
+        state.gyro_bias,
+        state.accel_bias,
+        state.sensor,
+        state.dtheta_prev,
+        state.dv_prev,
+        state.has_prev,
+        state.nav.t,
+        jnp.zeros(nu),
+        jnp.zeros(nu),
     )
+    body = partial(_nominal_step, p=p, n=n)
+    carry, (navs, v_start, C_start, w_b, C_pred) = jax.lax.scan(body, carry, steps)
+    nav_end, _, _, _, a_last, u_last, has_prev, _, acc, acc_w = carry
     T = jnp.sum(
         jnp.where(steps.valid, steps.t - jnp.concatenate([state.nav.t[None], steps.t[:-1]]), 0.0)
     )
