@@ -63,16 +63,21 @@ def _start_errors(result, drop) -> dict:
         "best_start_horiz_m": float(np.hypot(d_best[0], d_best[1])),
         "best_start_vert_m": float(abs(d_best[2])),
     }
-    ic = result.summary["initial_conditions"]
     o = drop.settings.origin
     origin = (np.deg2rad(o.lat_deg), np.deg2rad(o.lon_deg), o.h_m)
-    if "lat_deg" in ic:
-        r_ic = np.asarray(
+
+    def carried_error(rec) -> np.ndarray:
+        """A state record (lat/lon/h, v_n at its time t) carried to first motion, minus truth."""
+        r = np.asarray(
             pj.geodetic_to_ned(
-                np.deg2rad(ic["lat_deg"]), np.deg2rad(ic["lon_deg"]), ic["h_m"], origin
+                np.deg2rad(rec["lat_deg"]), np.deg2rad(rec["lon_deg"]), rec["h_m"], origin
             )
-        ) + np.asarray(ic["v_n_m_s"]) * (fm - (ic["t"] - drop.epoch))
-        d_ic = r_ic - r_true
+        )
+        return r + np.asarray(rec["v_n_m_s"]) * (fm - (rec["t"] - drop.epoch)) - r_true
+
+    ic = result.summary["initial_conditions"]
+    if "lat_deg" in ic:
+        d_ic = carried_error(ic)
         out["ic_start_horiz_m"] = float(np.hypot(d_ic[0], d_ic[1]))
         out["ic_start_vert_m"] = float(abs(d_ic[2]))
     else:  # a pipeline that does not report the IC's position
@@ -80,12 +85,7 @@ def _start_errors(result, drop) -> dict:
     # The start the best method itself took (the run-in blend of bus and re-broadcast fixes).
     st = result.summary["methods"]["best"]["diagnostics"].get("start")
     if st is not None:
-        r_st = np.asarray(
-            pj.geodetic_to_ned(
-                np.deg2rad(st["lat_deg"]), np.deg2rad(st["lon_deg"]), st["h_m"], origin
-            )
-        ) + np.asarray(st["v_n_m_s"]) * (fm - (st["t"] - drop.epoch))
-        d_st = r_st - r_true
+        d_st = carried_error(st)
         out["start_ic_horiz_m"] = float(np.hypot(d_st[0], d_st[1]))
         out["start_ic_vert_m"] = float(abs(d_st[2]))
     else:
