@@ -209,8 +209,9 @@ def fit_rigging(
     if sel.sum() < 5 or tb.size < 10:
         raise ValueError(f"too few clinometer readings or 1553 samples before t = {t_end} s")
     accel = np.gradient(vel, tb, axis=0)
-    lat, h = jnp.asarray(np.deg2rad(pos[:, 0])), jnp.asarray(pos[:, 2])  # arrays, not views
-    frames = run_program("bus_frames", _bus_frames, lat, h, jnp.asarray(ang))
+    # Host arrays (contiguous copies, not views) straight into the program: no eager transfers
+    lat, h = np.ascontiguousarray(np.deg2rad(pos[:, 0])), np.ascontiguousarray(pos[:, 2])
+    frames = run_program("bus_frames", _bus_frames, lat, h, np.ascontiguousarray(ang))
     g_n, C_na = (np.asarray(x) for x in frames)
     h = np.einsum("kji,kj->ki", C_na, accel - g_n)
     # First-order low-pass, exact for a piecewise-constant input between bus samples.
@@ -228,17 +229,18 @@ def fit_rigging(
         raise ValueError(f"too few clinometer readings in calm flight before t = {t_end} s")
     h_at = _interp(tb, h_lp, tt[sel])
     tilt = np.deg2rad(drop.tilt.loc[sel, ["roll_deg", "pitch_deg"]].to_numpy(np.float64))
-    prior = jnp.asarray(prior_sigma_deg, jnp.float64) * DEG
-    # A plain jitted call: its stored executable (run_program) crashes XLA:CPU when loaded.
-    x, J, r = _solve_rigging(jnp.asarray(h_at), jnp.asarray(tilt), tilt_noise_deg * DEG, prior[:2])
+    prior = np.asarray(prior_sigma_deg, np.float64) * DEG
+    x, J, r = run_program(
+        "solve_rigging", _solve_rigging, h_at, tilt, np.float64(tilt_noise_deg * DEG), prior[:2]
+    )
     n = tilt.shape[0]
     # The residuals are correlated over the aircraft's wobble (seconds), not white: the
     # Gauss-Newton sigma is scaled by the residual level and by the readings per correlation
     # time (see _rigging_fit).
     per_corr = max(1.0, correlation_s * n / max(float(np.ptp(tt[sel])), 1e-3))
     rpy, sigma, sigma_data, rms = run_program(
-        "rigging_fit", _rigging_fit, x, J, r, prior, jnp.asarray(per_corr),
-        jnp.asarray(tilt_noise_deg, jnp.float64), jnp.asarray(tilt_bias_sigma_deg * DEG),
+        "rigging_fit", _rigging_fit, x, J, r, prior, np.float64(per_corr),
+        np.float64(tilt_noise_deg), np.float64(tilt_bias_sigma_deg * DEG),
     )  # fmt: skip
     return RiggingFit(rpy, sigma, sigma_data, rms, int(n))
 

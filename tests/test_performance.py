@@ -9,9 +9,11 @@ import pytest
 from pdpas_jax import Imu, simulate_drop
 from pdpas_jax._estimation.events import G0, Events, detect_events
 from pdpas_jax.app._performance import (
+    butter_lowpass_sos,
     filtered_specific_force,
     isa_density,
     parachute_performance,
+    sosfiltfilt,
     swing_angle_deg,
 )
 
@@ -38,6 +40,19 @@ def test_opening_filter_rejects_vibration():
     assert raw.max() > 1.1 * peak  # the raw record overstates the peak
     assert abs(filt.max() / peak - 1.0) < 0.02
     assert abs(t[np.argmax(filt)] - 5.0) < 0.02  # zero phase: no delay
+
+
+@pytest.mark.parametrize("order, fs", [(4, 200.0), (4, 1000.0), (3, 100.0)])
+def test_opening_filter_equals_scipy(order, fs):
+    # the NumPy Butterworth + zero-phase filter (no scipy.signal import in `pdpas process`)
+    signal = pytest.importorskip("scipy.signal")
+    rng = np.random.default_rng(3)
+    x = rng.normal(size=(3000, 3)) + np.linspace(0.0, 30.0, 3000)[:, None]
+    ref = signal.sosfiltfilt(signal.butter(order, 10.0, fs=fs, output="sos"), x, axis=0)
+    got = sosfiltfilt(butter_lowpass_sos(order, 10.0, fs), x)
+    assert np.abs(got - ref).max() < 1e-12 * np.abs(ref).max()
+    with pytest.raises(ValueError, match="more than"):
+        sosfiltfilt(butter_lowpass_sos(order, 10.0, fs), x[:10])
 
 
 def _hanging(t, roll_deg, pitch_deg, yaw_deg, f_b_up):

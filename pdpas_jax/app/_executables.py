@@ -39,6 +39,7 @@ _SUFFIX = "-exe"
 _lock = threading.Lock()
 _loaded: dict[str, object] = {}  # key -> jax.stages.Compiled (this process)
 _source_hash: str | None = None
+_kernels_ready = False
 _counts = {"loaded": 0, "compiled": 0, "memory": 0}
 _seconds = {"load": 0.0, "compile": 0.0}  # wall seconds loading / compiling executables
 
@@ -92,9 +93,31 @@ def _folder() -> Path | None:
     return None if base is None else base / "executables"
 
 
+def _prepare_kernels() -> None:
+    """Set up jaxlib's LAPACK kernels before a stored executable runs.
+
+    jaxlib binds its LAPACK custom calls (``lapack_dgetrf_ffi``, ``potrf``, ...) to SciPy's
+    LAPACK lazily, when a program using them is *lowered*. A process that only loads stored
+    executables lowers nothing, and the first LU or Cholesky call then jumps through a null
+    pointer (a segfault of XLA:CPU, seen with the rigging fit's Levenberg-Marquardt loop).
+    Binding them is idempotent and costs one SciPy LAPACK import (~0.2 s) once per process.
+    """
+    global _kernels_ready
+    if _kernels_ready:
+        return
+    try:
+        from jax._src.lax import linalg
+
+        linalg.initialize_lapack()
+    except (ImportError, AttributeError):  # private API moved: lowering binds them anyway
+        pass
+    _kernels_ready = True
+
+
 def _load(path: Path):
     from jax.experimental import serialize_executable as se
 
+    _prepare_kernels()
     payload, in_tree, out_tree = pickle.loads(path.read_bytes())
     return se.deserialize_and_load(payload, in_tree, out_tree)
 

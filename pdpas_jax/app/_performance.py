@@ -12,7 +12,9 @@ drop's epoch), the IMU's specific force and the detected `Events`:
 
 The opening is measured on the specific force ``f_b = dv_b / dt`` filtered, per axis, by a
 4th-order Butterworth low-pass at `OPENING_CUTOFF_HZ` (10 Hz) run forwards and backwards
-(``scipy.signal.sosfiltfilt``: zero phase, effective 8th order, -6 dB at the cutoff). Ranges
+(``scipy.signal.sosfiltfilt`` with ``butter(4, ..., output="sos")``: zero phase, effective 8th
+order, -6 dB at the cutoff; computed here in NumPy, equal to SciPy's to round-off, because
+importing ``scipy.signal`` costs every ``pdpas process`` a second). Ranges
 filter load-cell and accelerometer records of openings at 10-20 Hz: the opening force is a
 pulse of 0.3-2 s, which that filter passes unchanged while it removes structural vibration and
 sensor noise. The magnitude ``|f|`` is taken after filtering (filtering the magnitude would
@@ -114,6 +116,86 @@ def _imu_specific_force(imu: Imu | Drop) -> tuple[np.ndarray, np.ndarray]:
     return t, dv / dt[:, None]
 
 
+def butter_lowpass_sos(order: int, cutoff_hz: float, fs: float) -> np.ndarray:
+    """Second-order sections of the digital Butterworth low-pass (``scipy.signal.butter(order,
+    cutoff_hz, fs=fs, output="sos")``, the same filter; each section scaled to unit DC gain).
+
+    Analog prototype poles ``-exp(i pi (2k - order + 1) / (2 order))`` at the pre-warped
+    cutoff, the bilinear transform (all zeros at ``z = -1``); conjugate pole pairs make the
+    sections (an odd order's real pole a first-order section, ``b2 = a2 = 0``).
+
+    Returns:
+        (ceil(order / 2), 6) ``[b0, b1, b2, 1, a1, a2]`` per section.
+    """
+    if order < 1 or not 0.0 < cutoff_hz < 0.5 * fs:
+        raise ValueError(f"need order >= 1 and 0 < cutoff ({cutoff_hz} Hz) < fs / 2 ({fs} Hz)")
+    warped = 4.0 * math.tan(math.pi * cutoff_hz / fs)  # the pre-warped cutoff, fs_design = 2
+    p = warped * -np.exp(1j * np.pi * np.arange(-order + 1, order, 2) / (2 * order))
+    p_z = (4.0 + p) / (4.0 - p)  # bilinear transform at fs_design = 2
+    sections = []
+    for z in p_z[p_z.imag > 0]:  # one of each conjugate pair
+        a = np.array([1.0, -2.0 * z.real, abs(z) ** 2])
+        sections.append(np.concatenate([np.array([1.0, 2.0, 1.0]) * a.sum() / 4.0, a]))
+    if order % 2:
+        r = p_z[np.argmin(np.abs(p_z.imag))].real
+        a = np.array([1.0, -r, 0.0])
+        sections.append(np.concatenate([np.array([1.0, 1.0, 0.0]) * a.sum() / 2.0, a]))
+    return np.array(sections)
+
+
+def _linear_recurrence(A: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``w[n] = A @ w[n-1] + v[n]`` (``w[-1] = 0``) for (N, 2, C) ``v``, by prefix doubling
+    (log2 N vectorised steps instead of a Python loop over samples). Powers of ``A`` below
+    1e-30 are dropped (the filter is stable: their terms are far below round-off)."""
+    w0, w1 = v[:, 0].copy(), v[:, 1].copy()
+    P = A.copy()
+    shift = 1
+    n = w0.shape[0]
+    while shift < n and np.abs(P).max() > 1e-30:
+        u0, u1 = w0[:-shift], w1[:-shift]
+        w0[shift:], w1[shift:] = (
+            w0[shift:] + (P[0, 0] * u0 + P[0, 1] * u1),
+            w1[shift:] + (P[1, 0] * u0 + P[1, 1] * u1),
+        )
+        P = P @ P
+        shift *= 2
+    return np.stack([w0, w1], axis=1)
+
+
+def _section_filter(sec: np.ndarray, x: np.ndarray, x0: np.ndarray) -> np.ndarray:
+    """One section (transposed direct form II, as ``scipy.signal.sosfilt``) over (N, C) ``x``
+    from the steady state of a constant input ``x0`` (C,) (``sosfilt_zi``; unit DC gain)."""
+    b0, b1, b2, _, a1, a2 = sec
+    A = np.array([[-a1, 1.0], [-a2, 0.0]])
+    B = np.array([b1 - a1 * b0, b2 - a2 * b0])
+    s0 = np.array([1.0 - b0, b2 - a2])[:, None] * x0[None, :]  # (2, C) steady state
+    v = B[None, :, None] * x[:, None, :]  # (N, 2, C): s[n+1] = A s[n] + B x[n]
+    v[0] += A @ s0
+    w = _linear_recurrence(A, v)  # w[n] = s[n + 1]
+    s = np.concatenate([s0[None, 0], w[:-1, 0]])  # (N, C) the first state entering each y[n]
+    return b0 * x + s
+
+
+def sosfiltfilt(sos: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Zero-phase filtering of (N, C) ``x`` along axis 0, as ``scipy.signal.sosfiltfilt(sos,
+    x, axis=0)`` (odd extension of ``3 (2 sections + 1)`` samples, steady-state initial
+    states), for sections of unit DC gain (:func:`butter_lowpass_sos`)."""
+    x = np.asarray(x, np.float64)
+    ntaps = 2 * len(sos) + 1 - min(int((sos[:, 2] == 0).sum()), int((sos[:, 5] == 0).sum()))
+    edge = 3 * ntaps
+    if x.shape[0] <= edge:
+        raise ValueError(f"need more than {edge} samples to filter, got {x.shape[0]}")
+    y = np.concatenate(
+        [2 * x[:1] - x[edge:0:-1], x, 2 * x[-1:] - x[-2 : -edge - 2 : -1]], axis=0
+    )
+    for direction in (1, -1):
+        y = y[::direction] if direction == 1 else y[::-1]
+        y0 = y[0].copy()
+        for sec in sos:
+            y = _section_filter(sec, y, y0)
+    return y[::-1][edge:-edge]
+
+
 def filtered_specific_force(
     t: np.ndarray, f_b: np.ndarray, cutoff_hz: float = OPENING_CUTOFF_HZ
 ) -> np.ndarray:
@@ -127,13 +209,9 @@ def filtered_specific_force(
     Returns:
         (N,) the filtered magnitude, g (``G0`` = 9.80665 m/s^2).
     """
-    # scipy.signal is imported here, not with the module: its import takes over a second
-    from scipy.signal import butter, sosfiltfilt
-
     fs = 1.0 / float(np.median(np.diff(t)))
     if cutoff_hz < 0.5 * fs and len(t) > 30:
-        sos = butter(4, cutoff_hz, fs=fs, output="sos")
-        f_b = sosfiltfilt(sos, f_b, axis=0)
+        f_b = sosfiltfilt(butter_lowpass_sos(4, cutoff_hz, fs), f_b)
     return np.linalg.norm(f_b, axis=1) / G0
 
 
