@@ -185,15 +185,13 @@ def sosfiltfilt(sos: np.ndarray, x: np.ndarray) -> np.ndarray:
     edge = 3 * ntaps
     if x.shape[0] <= edge:
         raise ValueError(f"need more than {edge} samples to filter, got {x.shape[0]}")
-    y = np.concatenate(
-        [2 * x[:1] - x[edge:0:-1], x, 2 * x[-1:] - x[-2 : -edge - 2 : -1]], axis=0
-    )
-    for direction in (1, -1):
-        y = y[::direction] if direction == 1 else y[::-1]
+    y = np.concatenate([2 * x[:1] - x[edge:0:-1], x, 2 * x[-1:] - x[-2 : -edge - 2 : -1]], axis=0)
+    for _ in range(2):  # forwards, then backwards over the forward pass's output
         y0 = y[0].copy()
         for sec in sos:
             y = _section_filter(sec, y, y0)
-    return y[::-1][edge:-edge]
+        y = y[::-1]
+    return y[edge:-edge]
 
 
 def filtered_specific_force(
