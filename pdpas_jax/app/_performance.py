@@ -187,10 +187,14 @@ def sosfiltfilt(sos: np.ndarray, x: np.ndarray) -> np.ndarray:
         raise ValueError(f"need more than {edge} samples to filter, got {x.shape[0]}")
     y = np.concatenate([2 * x[:1] - x[edge:0:-1], x, 2 * x[-1:] - x[-2 : -edge - 2 : -1]], axis=0)
     for _ in range(2):  # forwards, then backwards over the forward pass's output
+        # Sections of unit DC gain pass a constant unchanged: filtering the departure from
+        # the first sample keeps a large offset (1 g of specific force) out of the
+        # prefix sums' round-off.
         y0 = y[0].copy()
+        y = y - y0
         for sec in sos:
-            y = _section_filter(sec, y, y0)
-        y = y[::-1]
+            y = _section_filter(sec, y, np.zeros_like(y0))
+        y = (y + y0)[::-1]
     return y[edge:-edge]
 
 
