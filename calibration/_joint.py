@@ -53,6 +53,7 @@ from ._aircraft import AircraftIC
 from ._covariance import Uncertainty, gauss_newton_uncertainty
 from ._error_model import Columns, model_jacobian
 from ._lm import LMConfig, levenberg_marquardt
+from ._programs import run_program
 from ._spline import SplineBasis, evaluate, knot_count, spline_basis, step_sigma
 
 DEG = np.pi / 180.0
@@ -458,8 +459,9 @@ _solve_batch_jit = jax.jit(jax.vmap(solve_joint, in_axes=(0, None)), static_argn
 
 
 def fit_joint(problem: JointProblem, config: JointConfig = DEFAULT_JOINT) -> JointFit:
-    """Compiled joint fit of one :class:`JointProblem` (build it with :func:`joint_problem`)."""
-    return _solve_jit(problem, config)
+    """Compiled joint fit of one :class:`JointProblem` (build it with :func:`joint_problem`);
+    through :func:`run_program`, so the ``pdpas`` command runs it from a stored executable."""
+    return run_program("solve_joint", _solve_jit, problem, config=config)
 
 
 def fit_joint_batch(problems: JointProblem, config: JointConfig = DEFAULT_JOINT) -> JointFit:

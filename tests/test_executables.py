@@ -81,3 +81,37 @@ def test_second_process_loads_without_tracing_and_corruption_recompiles(tmp_path
 
     fourth, err = run(root)  # repaired
     assert "CacheWarning" not in err and fourth["counts"]["loaded"] == 1
+
+
+def test_key_depends_only_on_the_programs_source_closure(monkeypatch):
+    # a program's entry is keyed by its module and the package modules it imports (inside
+    # functions too, relative or absolute, multi-line): an edit elsewhere keeps the entry
+    from pdpas_jax.app import _executables as ex
+
+    def files(edits: dict) -> dict:
+        base = {
+            "pdpas_jax": ("pdpas_jax/__init__.py", b"from ._core import rot\n"),
+            "pdpas_jax._core": ("pdpas_jax/_core/__init__.py", b""),
+            "pdpas_jax._core.rot": ("pdpas_jax/_core/rot.py", b"import numpy as np\n"),
+            "pdpas_jax.app": ("pdpas_jax/app/__init__.py", b""),
+            "pdpas_jax.app._prog": (
+                "pdpas_jax/app/_prog.py",
+                b"import jax\nfrom .. import _core\n\ndef f():\n    from ._util import (\n"
+                b"        helper,\n    )\n",
+            ),
+            "pdpas_jax.app._util": ("pdpas_jax/app/_util.py", b"import pdpas_jax.app._deep\n"),
+            "pdpas_jax.app._deep": ("pdpas_jax/app/_deep.py", b"X = 1\n"),
+            "pdpas_jax.app._figures": ("pdpas_jax/app/_figures.py", b"Y = 2\n"),
+        }
+        base.update(edits)
+        return {k: (Path(p), t) for k, (p, t) in base.items()}
+
+    def key(edits: dict) -> str:
+        monkeypatch.setattr(ex, "_module_files", files(edits))
+        monkeypatch.setattr(ex, "_module_hashes", {})
+        return ex.module_source_hash("pdpas_jax.app._prog")
+
+    k0 = key({})
+    assert key({"pdpas_jax.app._figures": ("pdpas_jax/app/_figures.py", b"Y = 3\n")}) == k0
+    assert key({"pdpas_jax.app._deep": ("pdpas_jax/app/_deep.py", b"X = 2\n")}) != k0
+    assert key({"pdpas_jax._core.rot": ("pdpas_jax/_core/rot.py", b"Z = 0\n")}) != k0

@@ -7,9 +7,12 @@ and for the filter and smoother's nested scans that costs seconds on every run. 
 compiled executable (``jax.experimental.serialize_executable``) is stored under a key computed
 without tracing: the program's name, its static arguments, the tree structure, shapes and
 dtypes of its arguments, the JAX/jaxlib versions, the device, ``XLA_FLAGS``, and a hash of
-the package's source (any edit to ``pdpas_jax`` or ``calibration`` starts a new set of
-entries; old ones are not pruned). The stored executable is the one a plain call would have
-compiled from the same lowering, so results are identical.
+the source the program can depend on: the module that defines the jitted function and every
+module of ``pdpas_jax`` / ``calibration`` it imports, directly or through others (import
+statements read from the files, imports inside functions included), so an edit elsewhere (a
+figure, the CLI, another method) keeps the program's entry; a function whose module is not
+known hashes all the source. Old entries are not pruned. The stored executable is the one a
+plain call would have compiled from the same lowering, so results are identical.
 
 The entries live in ``executables/`` of the compilation cache's folder, are written
 atomically, and are used only while the compilation cache is enabled (the ``pdpas`` command);
@@ -24,6 +27,7 @@ import contextlib
 import hashlib
 import os
 import pickle
+import re
 import threading
 import time
 from pathlib import Path
@@ -39,6 +43,8 @@ _SUFFIX = "-exe"
 _lock = threading.Lock()
 _loaded: dict[str, object] = {}  # key -> jax.stages.Compiled (this process)
 _source_hash: str | None = None
+_module_hashes: dict[str, str] = {}
+_module_files: dict[str, tuple[Path, bytes]] | None = None
 _kernels_ready = False
 _counts = {"loaded": 0, "compiled": 0, "memory": 0}
 _seconds = {"load": 0.0, "compile": 0.0}  # wall seconds loading / compiling executables
@@ -49,13 +55,95 @@ def source_hash() -> str:
     global _source_hash
     if _source_hash is None:
         h = hashlib.sha256()
-        root = Path(__file__).resolve().parents[2]
-        for pkg in _PACKAGES:
-            for path in sorted((root / pkg).rglob("*.py")):
-                h.update(str(path.relative_to(root)).encode())
-                h.update(path.read_bytes())
+        root = _root()
+        for path, text in sorted(_modules().values()):
+            h.update(str(path.relative_to(root)).encode())
+            h.update(text)
         _source_hash = h.hexdigest()
     return _source_hash
+
+
+def _root() -> Path:
+    return Path(__file__).resolve().parents[2]
+
+
+# ``import a.b, c`` and ``from .x import (y, z)`` statements, anywhere in a file (imports inside
+# functions too), matched with a regular expression: ``ast`` would cost a warm process ~0.1 s
+# per program, this costs milliseconds (the same modules as ``ast`` on every file, checked).
+_IMPORT = re.compile(
+    r"^[ \t]*(?:from[ \t]+(\.*)([\w.]*)[ \t]+import[ \t]+(\([^)]*\)|[^\n#;]+)"
+    r"|import[ \t]+([^\n#;]+))",
+    re.MULTILINE,
+)
+
+
+def _modules() -> dict[str, tuple[Path, bytes]]:
+    """Every module of the packages: name -> (file, contents), read once per process."""
+    global _module_files
+    if _module_files is None:
+        root = _root()
+        files = {}
+        for pkg in _PACKAGES:
+            for path in sorted((root / pkg).rglob("*.py")):
+                parts = path.relative_to(root).with_suffix("").parts
+                name = ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+                files[name] = (path, path.read_bytes())
+        _module_files = files
+    return _module_files
+
+
+def _imported_modules(name: str) -> set[str]:
+    """The modules of the packages that module ``name`` imports."""
+    modules = _modules()
+    path, text = modules[name]
+    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    found: set[str] = set()
+    for dots, module, names, plain in _IMPORT.findall(text.decode("utf-8")):
+        if plain:
+            found.update(a.split()[0] for a in plain.split(",") if a.strip())
+            continue
+        if dots:
+            parts = package.split(".")
+            base = ".".join(parts[: len(parts) - len(dots) + 1])
+            base = f"{base}.{module}" if module else base
+        else:
+            base = module
+        found.add(base)
+        # ``from .pkg import module``: a name may be a module of its own
+        for a in names.strip("()").split(","):
+            if a.split():
+                found.add(f"{base}.{a.split()[0]}")
+    return found & modules.keys()
+
+
+def module_source_hash(module: str) -> str:
+    """SHA-256 of ``module``'s file and of every package module it imports, transitively."""
+    if module not in _module_hashes:
+        modules = _modules()
+        seen: set[str] = set()
+        todo = [module]
+        while todo:
+            name = todo.pop()
+            if name in seen or name not in modules:
+                continue
+            seen.add(name)
+            todo.extend(_imported_modules(name))
+        h = hashlib.sha256()
+        for name in sorted(seen):
+            h.update(name.encode())
+            h.update(modules[name][1])
+        _module_hashes[module] = h.hexdigest()
+    return _module_hashes[module]
+
+
+def program_source_hash(jitted) -> str:
+    """The source hash of the program ``jitted``: its function's module closure
+    (:func:`module_source_hash`), or all of the packages' source (:func:`source_hash`)."""
+    fn = getattr(jitted, "__wrapped__", jitted)
+    module = getattr(fn, "__module__", None)
+    if not isinstance(module, str) or module not in _modules():
+        return source_hash()
+    return module_source_hash(module)
 
 
 def _describe(x) -> str:
@@ -66,8 +154,10 @@ def _describe(x) -> str:
     return f"py:{type(x).__name__}"
 
 
-def program_key(name: str, args: tuple, static: dict) -> str:
-    """The entry's key: everything the compiled program depends on, computed without tracing."""
+def program_key(name: str, args: tuple, static: dict, jitted=None) -> str:
+    """The entry's key: everything the compiled program depends on, computed without tracing
+    (the source part from ``jitted``'s module, :func:`program_source_hash`; all the source
+    when ``jitted`` is not given)."""
     leaves, tree = jax.tree.flatten(args)
     import jaxlib
 
@@ -83,7 +173,7 @@ def program_key(name: str, args: tuple, static: dict) -> str:
         str(jax.devices()[0].device_kind),
         str(len(jax.devices())),
         os.environ.get("XLA_FLAGS", ""),
-        source_hash(),
+        source_hash() if jitted is None else program_source_hash(jitted),
     ]
     return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:40]
 
@@ -162,7 +252,7 @@ def call(name: str, jitted, *args, **static):
     folder = _folder()
     if folder is None:
         return jitted(*args, **static)
-    key = program_key(name, args, static)
+    key = program_key(name, args, static, jitted)
     with _lock:
         compiled = _loaded.get(key)
     if compiled is not None:
@@ -218,6 +308,8 @@ __all__ = [
     "call",
     "executable_counts",
     "executable_seconds",
+    "module_source_hash",
     "program_key",
+    "program_source_hash",
     "source_hash",
 ]
