@@ -130,12 +130,14 @@ def aircraft_data(drop: pj.Drop, t: float) -> AircraftData:
     tb, ang, pos, vel = _bus_arrays(drop)
     rpy = (_interp(tb, ang, t) + np.pi) % (2 * np.pi) - np.pi
     p = _interp(tb, pos, t)
+    # device_put, not jnp.asarray (that is a small program per shape, compiled per process)
+    put = jax.device_put
     return AircraftData(
-        jnp.asarray(rpy),
-        jnp.asarray(np.deg2rad(p[0])),
-        jnp.asarray(np.deg2rad(p[1])),
-        jnp.asarray(p[2]),
-        jnp.asarray(_interp(tb, vel, t)),
+        rpy=put(np.asarray(rpy, np.float64)),
+        lat_rad=put(np.float64(np.deg2rad(p[0]))),
+        lon_rad=put(np.float64(np.deg2rad(p[1]))),
+        h_m=put(np.float64(p[2])),
+        v_n=put(np.asarray(_interp(tb, vel, t), np.float64)),
     )
 
 
@@ -311,37 +313,44 @@ def aircraft_initial_state(
         runin = runin_antenna(
             drop, t, window_s=runin_window_s, bus_position_sigma_m=bus_position_sigma_m
         )
-    antenna_sigma = jnp.asarray(bus_position_sigma_m, jnp.float64)
+    # Host (NumPy) inputs of the programs below: each eager JAX operation on them would be one
+    # more small program to trace, lower and load in every process.
+    antenna_sigma = np.asarray(bus_position_sigma_m, np.float64)
     if runin is not None:
-        R_M, R_N = pj.radii(ac.lat_rad)
-        dn = runin.correction_n
-        ac = ac._replace(
-            lat_rad=ac.lat_rad + dn[0] / (R_M + ac.h_m),
-            lon_rad=ac.lon_rad + dn[1] / ((R_N + ac.h_m) * jnp.cos(ac.lat_rad)),
-            h_m=ac.h_m - dn[2],
-        )
-        antenna_sigma = jnp.asarray(runin.sigma_n, jnp.float64)
+        ac = run_program("antenna_moved", _antenna_moved, ac, np.asarray(runin.correction_n))
+        antenna_sigma = np.asarray(runin.sigma_n, np.float64)
     if isinstance(rigging, str) and rigging == "fit" and drop.tilt is not None:
         rf = fit_rigging(drop, t, **(rigging_kwargs or {}))
         rig, rig_sigma = rf.rpy, rf.sigma
     else:
         given = (0.0, 0.0, 0.0) if isinstance(rigging, str) else rigging
-        rig = jnp.asarray(given, jnp.float64) * DEG
-        rig_sigma = jnp.asarray(rigging_sigma_deg, jnp.float64) * DEG
+        rig = np.asarray(given, np.float64) * DEG
+        rig_sigma = np.asarray(rigging_sigma_deg, np.float64) * DEG
     ic = run_program(
         "aircraft_ic",
         _aircraft_ic,
         ac,
-        jnp.asarray(rig, jnp.float64),
-        jnp.asarray(rig_sigma, jnp.float64),
-        jnp.asarray(antenna_to_load_a, jnp.float64),
-        jnp.asarray(t, jnp.float64),
-        jnp.asarray(bus_attitude_sigma_deg, jnp.float64) * DEG,
-        jnp.asarray(offset_sigma_m, jnp.float64),
+        np.asarray(rig, np.float64),
+        np.asarray(rig_sigma, np.float64),
+        np.asarray(antenna_to_load_a, np.float64),
+        np.float64(t),
+        np.asarray(bus_attitude_sigma_deg, np.float64) * DEG,
+        np.float64(offset_sigma_m),
         antenna_sigma,
-        jnp.asarray(bus_velocity_sigma_m_s, jnp.float64),
+        np.float64(bus_velocity_sigma_m_s),
     )
     return ic._replace(runin=runin)  # the run-in's record stays on the host
+
+
+@jax.jit
+def _antenna_moved(ac: AircraftData, dn):
+    """The bus antenna's position moved by ``dn`` (NED, m), in one program."""
+    R_M, R_N = pj.radii(ac.lat_rad)
+    return ac._replace(
+        lat_rad=ac.lat_rad + dn[0] / (R_M + ac.h_m),
+        lon_rad=ac.lon_rad + dn[1] / ((R_N + ac.h_m) * jnp.cos(ac.lat_rad)),
+        h_m=ac.h_m - dn[2],
+    )
 
 
 @jax.jit

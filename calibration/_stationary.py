@@ -94,10 +94,12 @@ def level_angles(f_b: Array) -> Array:
     5.101): the levelling of a motionless span, and a clinometer's reading of the apparent
     vertical. Shapes: (..., 3) m/s^2 (any scale) -> (..., 2) rad.
     """
-    f = jnp.asarray(f_b)
-    roll = jnp.arctan2(-f[..., 1], -f[..., 2])
-    pitch = jnp.arctan2(f[..., 0], jnp.hypot(f[..., 1], f[..., 2]))
-    return jnp.stack([roll, pitch], axis=-1)
+    # NumPy in, NumPy out (the host-side levelling: no eager JAX operations per process)
+    xp = np if isinstance(f_b, (np.ndarray, np.generic)) else jnp
+    f = xp.asarray(f_b)
+    roll = xp.arctan2(-f[..., 1], -f[..., 2])
+    pitch = xp.arctan2(f[..., 0], xp.hypot(f[..., 1], f[..., 2]))
+    return xp.stack([roll, pitch], axis=-1)
 
 
 def levelled_rpy(imu: pj.Imu, t0: float, span_s: float = 2.0) -> np.ndarray:
@@ -161,31 +163,34 @@ def stationary_calibration(
     cov_w = np.diag(w_noise**2 / n)
 
     if heading_rad is not None:
-        yaw_in = jnp.asarray(heading_rad, jnp.float64)
+        yaw_in = np.asarray(heading_rad, np.float64)
         yaw_var = 0.0 if heading_sigma_rad is None else float(heading_sigma_rad) ** 2
     else:
-        yaw_in, yaw_var = jnp.asarray(0.0), 0.0
+        yaw_in, yaw_var = np.float64(0.0), 0.0
     gyro_prior = np.inf if gyro_bias_sigma is None else float(gyro_bias_sigma)
+    # Host (NumPy) inputs and device_put outputs: jnp.asarray of each would be a small program
+    # of its own, traced, lowered and loaded in every process.
     out = run_program(
         "stationary",
         _solve_stationary,
-        jnp.asarray(f_mean),
-        jnp.asarray(w_mean),
-        jnp.asarray(cov_f),
-        jnp.asarray(cov_w),
-        jnp.asarray(lat_rad, jnp.float64),
-        jnp.asarray(h_m, jnp.float64),
+        np.asarray(f_mean, np.float64),
+        np.asarray(w_mean, np.float64),
+        cov_f,
+        cov_w,
+        np.asarray(lat_rad, np.float64),
+        np.asarray(h_m, np.float64),
         yaw_in,
-        jnp.asarray(yaw_var, jnp.float64),
-        jnp.asarray(gyro_prior, jnp.float64),
-        jnp.asarray(heading_sigma_max_deg * DEG, jnp.float64),
+        np.float64(yaw_var),
+        np.float64(gyro_prior),
+        np.float64(heading_sigma_max_deg * DEG),
         heading_given=heading_rad is not None,
     )
+    put = jax.device_put
     return out._replace(
-        f_noise_b=jnp.asarray(f_noise),
-        omega_noise_b=jnp.asarray(w_noise),
-        samples=jnp.asarray(n),
-        duration_s=jnp.asarray(duration),
+        f_noise_b=put(np.asarray(f_noise, np.float64)),
+        omega_noise_b=put(np.asarray(w_noise, np.float64)),
+        samples=put(np.asarray(n)),
+        duration_s=put(np.float64(duration)),
     )
 
 

@@ -12,7 +12,7 @@ costlier mistake (the filter's chi-square gate then rejects good fixes), so the 
 high; a receiver that reports its own sigmas overrides them row by row.
 """
 
-import jax.numpy as jnp
+import jax
 import numpy as np
 
 from .._core.imu import imu_from_rates
@@ -93,7 +93,8 @@ def imu_from_drop(drop: Drop, t_start: float | None = None, t_end: float | None 
     converted by the trapezoidal rule, :func:`pdpas_jax.imu_from_rates`)."""
     t, w, f = drop.imu_arrays()
     sel = _span(np.asarray(t), t_start, t_end, False)
-    t, w, f = (jnp.asarray(np.asarray(x, np.float64)[sel]) for x in (t, w, f))
+    # device_put, not jnp.asarray (a ``stage`` program per shape, compiled in every process)
+    t, w, f = (jax.device_put(np.asarray(x, np.float64)[sel]) for x in (t, w, f))
     if drop.settings.imu_kind == "rates":
         return imu_from_rates(t, w, f)
     return Imu(t, w, f)

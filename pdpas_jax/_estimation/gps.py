@@ -30,6 +30,7 @@ lengths share one compiled filter or fit.
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
@@ -266,7 +267,8 @@ def pad_fixes(fixes: GpsFixes, size: int) -> GpsFixes:
 
     def padded(x):
         x = np.asarray(x, np.float64)
-        return jnp.asarray(np.concatenate([x, np.full((size - m, *x.shape[1:]), np.nan)]))
+        # device_put, not jnp.asarray (a ``stage`` program per shape, compiled per process)
+        return jax.device_put(np.concatenate([x, np.full((size - m, *x.shape[1:]), np.nan)]))
 
     return GpsFixes(*(padded(x) for x in fixes))
 

@@ -18,6 +18,7 @@ from .._data.fixes import fixes_from_drop
 from .._estimation.events import Events
 from .._estimation.multirate import max_decimation, mr_filter, mr_smooth
 from .._estimation.noise import (
+    SensorPrior,
     extended_initial_covariance,
     initial_covariance,
 )
@@ -103,6 +104,15 @@ def filter_initial_covariance(ic: InitialConditions, bias_sigma: tuple) -> jax.A
     )
 
 
+def _cov0(pos, vel, att, gyro_bias, accel_bias, prior_sigmas, n_error):
+    P15 = initial_covariance(pos, vel, att, gyro_bias, accel_bias)
+    prior = SensorPrior("", *(prior_sigmas[i] for i in range(4)))  # the class name unused
+    return extended_initial_covariance(P15, prior, n_error)
+
+
+_cov0_jit = jax.jit(_cov0, static_argnames=("n_error",))
+
+
 class BestInputs(NamedTuple):
     """The best method's filter inputs for one drop (padded; see :func:`best_inputs`)."""
 
@@ -133,9 +143,13 @@ def best_inputs(
 
     ic = runin_start(ic)
     noise, stated = noise_spec(drop)
-    lever = jnp.asarray(drop.settings.gps_lever_arm_m, jnp.float64)
-    cov0 = extended_initial_covariance(
-        filter_initial_covariance(ic, bias_sigma), sensor_prior(drop), BEST_N_ERROR
+    lever = np.asarray(drop.settings.gps_lever_arm_m, np.float64)
+    prior = sensor_prior(drop)
+    sig = [np.asarray(ic.sigma[k], np.float64) for k in ("pos_m", "vel_m_s", "att_rad")]
+    sig += [np.asarray(b, np.float64) for b in bias_sigma]
+    # one stored program, not ~20 eager operations traced and loaded in every process
+    cov0 = _executables.call(
+        "best_cov0", _cov0_jit, *sig, np.asarray(prior[1:], np.float64), n_error=BEST_N_ERROR
     )
     t_from = events.exit if events.exit is not None else float(np.asarray(imu.t)[0])
     fixes = _filter_fixes(drop, t_from + 0.5)

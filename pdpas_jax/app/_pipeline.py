@@ -50,6 +50,7 @@ from .._data.gaps import bridge_gaps
 from .._data.io import load_drop, write_solution
 from .._estimation.events import Events
 from .._estimation.noise_id import CONSUMER_MEMS_DEFAULT
+from . import _executables
 from ._analysis import error_analysis
 from ._best import run_best, run_best_flight
 from ._figures import write_figures
@@ -80,7 +81,10 @@ def trajectory_frame(sol: Solution, drop: Drop) -> pd.DataFrame:
     nav = sol.nav
     lat, lon, h = (np.asarray(x) for x in (nav.lat_rad, nav.lon_rad, nav.h_m))
     origin = tuple(np.float64(x) for x in origin_of(drop))
-    r_t, rpy = _frame_geometry(lat, lon, h, np.asarray(nav.q_nb), origin)
+    # a stored executable: a warm process neither traces nor lowers it
+    r_t, rpy = _executables.call(
+        "frame_geometry", _frame_geometry, lat, lon, h, np.asarray(nav.q_nb), origin
+    )
     r_t, rpy = np.asarray(r_t), np.rad2deg(np.asarray(rpy))
     q = np.asarray(nav.q_nb)
     v = np.asarray(nav.v_n)

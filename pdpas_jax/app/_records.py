@@ -7,7 +7,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
@@ -44,7 +43,9 @@ def _interp_angle_deg(table: pd.DataFrame, t: float, column: str) -> float:
 def slice_imu(imu: Imu, t0: float, t1: float = np.inf) -> Imu:
     t = np.asarray(imu.t)
     sel = np.flatnonzero((t >= t0) & (t <= t1))
-    return jax.tree.map(lambda x: x[sel[0] : sel[-1] + 1], imu)
+    # sliced on the host, then transferred: an eager slice of a device array compiles (or
+    # loads) a small program per shape in every process
+    return jax.tree.map(lambda x: jax.device_put(np.asarray(x)[sel[0] : sel[-1] + 1]), imu)
 
 
 SHAPE_BUCKET = 4096  # IMU samples: processed records are padded to a multiple of this
@@ -74,11 +75,13 @@ def pad_imu(imu: Imu, multiple: int = SHAPE_BUCKET, length: int | None = None) -
     dt = float(np.median(np.diff(t)))
     t_pad = t[-1] + dt * np.arange(1, pad + 1)
 
+    # jax.device_put, not jnp.asarray: jnp.asarray of a NumPy array is a program of its own
+    # (``stage``), compiled or loaded per shape in every process
     def rep(x):
         x = np.asarray(x)
-        return jnp.asarray(np.concatenate([x, np.broadcast_to(x[-1], (pad, *x.shape[1:]))]))
+        return jax.device_put(np.concatenate([x, np.broadcast_to(x[-1], (pad, *x.shape[1:]))]))
 
-    return Imu(jnp.asarray(np.concatenate([t, t_pad])), rep(imu.dtheta_b), rep(imu.dv_b)), n
+    return Imu(jax.device_put(np.concatenate([t, t_pad])), rep(imu.dtheta_b), rep(imu.dv_b)), n
 
 
 def trim(tree, n: int):
