@@ -18,6 +18,7 @@ Sources:
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax.typing import ArrayLike
 
 __all__ = [
@@ -82,9 +83,11 @@ def radii(lat_rad: ArrayLike) -> tuple[jax.Array, jax.Array]:
     >>> round(float(R_M), 3), float(R_N)
     (6335439.327, 6378137.0)
     """
-    sin_lat = jnp.sin(lat_rad)
+    # NumPy for NumPy input (host-side use: no eager JAX programs), JAX otherwise
+    xp = np if isinstance(lat_rad, (np.ndarray, np.generic)) else jnp
+    sin_lat = xp.sin(lat_rad)
     w2 = 1.0 - WGS84_E2 * sin_lat**2
-    R_N = WGS84_A / jnp.sqrt(w2)
+    R_N = WGS84_A / xp.sqrt(w2)
     R_M = R_N * (1.0 - WGS84_E2) / w2
     return R_M, R_N
 

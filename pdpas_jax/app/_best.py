@@ -11,7 +11,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._core.imu import SensorErrors
-from .._core.rotation import rpy_from_quat
 from .._core.state import Imu, NavState
 from .._data.drop import Drop
 from .._data.fixes import fixes_from_drop
@@ -27,7 +26,7 @@ from .._estimation.step import DEFAULT_GATE_PROBABILITY
 from . import _executables
 from ._flight import gap_growth, gap_process_noise, process_noise_scale, scale_noise
 from ._initial import InitialConditions, runin_start, state_record
-from ._records import FIX_BUCKET, Solution, pad_imu, trim
+from ._records import FIX_BUCKET, Solution, initial_rpy_deg, pad_imu, trim
 from ._sensor_model import noise_spec, sensor_prior
 from ._steps import StepLog
 
@@ -204,7 +203,8 @@ def receiver_axes(fixes, runin):
     shape = np.sqrt(w2 / w2.mean())
     sig = np.asarray(fixes.pos_sigma_m, np.float64)
     sig = (sig if sig.ndim == 2 else sig[:, None]) * shape[None, :]
-    return fixes._replace(pos_sigma_m=jnp.asarray(sig)), np.asarray(runin.correlated_m, np.float64)
+    correlated = np.asarray(runin.correlated_m, np.float64)
+    return fixes._replace(pos_sigma_m=jax.device_put(sig)), correlated
 
 
 # The receiver's correlated error is taken as correlated over this long (a modern receiver:
@@ -311,7 +311,7 @@ def run_best(
     with GPS blending after exit, then the fixed-interval smoother."""
     inp = best_inputs(drop, imu, ic, errors, bias_sigma, events)
     args = (inp.initial, inp.cov0, inp.imu, inp.fixes, inp.noise, inp.lever, inp.errors)
-    dec = max_decimation(inp.imu.t[: inp.n], inp.fixes.t, BEST_DECIMATION)
+    dec = max_decimation(np.asarray(inp.imu.t)[: inp.n], inp.fixes.t, BEST_DECIMATION)
     # Flights only for now: a campaign's batched drops (_campaign) run one pass, and a drop
     # must give the same solution alone and in a campaign.
     forward, smooth, gate_lifted, noise_info = _passes(
@@ -389,7 +389,7 @@ def best_solution(inp: BestInputs, smooth, fix_updates, gate_lifted: bool) -> So
         "sigma_yaw_deg": np.rad2deg(sig_rpy[:, 2]),
     }
     k0 = 0
-    rpy0 = np.rad2deg(np.asarray(rpy_from_quat(smooth.nav.q_nb[k0])))
+    rpy0 = initial_rpy_deg(smooth.nav.q_nb[k0])
     fitted = {
         "initial_attitude_deg": {"value": rpy0.tolist(), "sigma": sigma_rpy_at(sigma, k0)},
         # The smoothed biases are absolute: the filter starts them at ``errors``' biases.
@@ -449,7 +449,7 @@ def run_best_flight(drop, imu, ic, errors, bias_sigma, events, log, gaps) -> Sol
     inp = best_inputs(drop, imu, ic, errors, bias_sigma, events)
     extra = gap_process_noise(np.asarray(inp.imu.t), bridged, int(inp.cov0.shape[0]))
     args = (inp.initial, inp.cov0, inp.imu, inp.fixes, inp.noise, inp.lever, inp.errors)
-    dec = max_decimation(inp.imu.t[: inp.n], inp.fixes.t, BEST_DECIMATION)
+    dec = max_decimation(np.asarray(inp.imu.t)[: inp.n], inp.fixes.t, BEST_DECIMATION)
     forward, smooth, gate_lifted, noise_info = _passes(
         log,
         "best: EKF forward + RTS smoother (across bridged IMU gaps)",

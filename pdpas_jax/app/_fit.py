@@ -38,12 +38,11 @@ import numpy as np
 import calibration as cal
 
 from .._core.earth import radii
-from .._core.rotation import rpy_from_quat
 from .._data.drop import Drop
 from .._data.fixes import fixes_from_drop, origin_of
 from .._estimation.events import Events
 from ._prepare import Prepared
-from ._records import SHAPE_BUCKET, Solution, pad_imu, trim
+from ._records import SHAPE_BUCKET, Solution, initial_rpy_deg, pad_imu, trim
 from ._sensor_model import noise_spec, sensor_prior
 from ._steps import StepLog
 
@@ -144,7 +143,7 @@ def run_fit(drop: Drop, prep: Prepared, log: StepLog) -> Solution:
     nav = trim(fit.trajectory, n)
     # The fitted start precedes the stated first motion by the pre-roll (finish_drop cuts it).
     k_fm = int(np.searchsorted(np.asarray(prep.imu.t), drop.settings.first_motion))
-    rpy0 = np.rad2deg(np.asarray(rpy_from_quat(nav.q_nb[k_fm])))
+    rpy0 = initial_rpy_deg(nav.q_nb[k_fm])
     p, sg = fit.params, fit.sigma
     fitted = {
         "initial_attitude_deg": {"value": rpy0.tolist(),

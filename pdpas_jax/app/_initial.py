@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -143,12 +144,14 @@ def runin_start(ic: InitialConditions) -> InitialConditions:
         pos_var = pos_var - OFFSET_SIGMA_M**2 + np.asarray(st["var_n"], np.float64)
         source += f"; load station fitted on the run-in ({st['fit'].samples} bus samples)"
     s = ic.state
-    R_M, R_N = (float(x) for x in radii(s.lat_rad))
-    h = float(s.h_m)
+    # on the host (float64 scalars), then transferred: no eager JAX programs per process
+    lat, lon, h = float(s.lat_rad), float(s.lon_rad), float(s.h_m)
+    R_M, R_N = (float(x) for x in radii(np.float64(lat)))
+    put = jax.device_put
     state = s._replace(
-        lat_rad=s.lat_rad + dn[0] / (R_M + h),
-        lon_rad=s.lon_rad + dn[1] / ((R_N + h) * np.cos(float(s.lat_rad))),
-        h_m=s.h_m - dn[2],
+        lat_rad=put(np.float64(lat + dn[0] / (R_M + h))),
+        lon_rad=put(np.float64(lon + dn[1] / ((R_N + h) * np.cos(lat)))),
+        h_m=put(np.float64(h - dn[2])),
     )
     sigma = dict(ic.sigma, pos_m=np.sqrt(np.maximum(pos_var, 1e-6)).tolist())
     return InitialConditions(state, sigma, source, r, st)
@@ -280,8 +283,11 @@ def stationary_errors(drop: Drop, imu: Imu, log: StepLog) -> tuple[SensorErrors,
     up = np.abs(np.asarray(stat.up_b))
     vert = float(np.hypot(float(stat.accel_bias_vertical_sigma), a_instab))
     sig_a = up * vert + (1.0 - up) * turn_on_a
-    errors = SensorErrors.zeros()._replace(
-        gyro_bias=jnp.asarray(gyro_bias), accel_bias=jnp.asarray(accel_bias)
+    # device_put, not jnp (each eager jnp call is a small program, compiled per process)
+    z3, z33 = np.zeros(3), np.zeros((3, 3))
+    errors = SensorErrors(
+        *(jax.device_put(np.asarray(x, np.float64)) for x in (gyro_bias, accel_bias, z3, z3)),
+        *(jax.device_put(z33) for _ in range(2)),
     )
     info = {
         "source": f"stationary span {span[0] + drop.epoch:.1f}..{span[1] + drop.epoch:.1f} s",

@@ -10,9 +10,11 @@ import jax
 import numpy as np
 import pandas as pd
 
+from .._core.rotation import rpy_from_quat
 from .._core.state import Imu, NavState
 from .._data.drop import Drop
 from .._estimation.events import Events
+from . import _executables
 
 DEG = np.pi / 180.0
 PRE_ROLL_S = 1.0  # the INS starts this long before the stated first motion (video timing)
@@ -82,6 +84,16 @@ def pad_imu(imu: Imu, multiple: int = SHAPE_BUCKET, length: int | None = None) -
         return jax.device_put(np.concatenate([x, np.broadcast_to(x[-1], (pad, *x.shape[1:]))]))
 
     return Imu(jax.device_put(np.concatenate([t, t_pad])), rep(imu.dtheta_b), rep(imu.dv_b)), n
+
+
+# jitted (a stored executable of one (4,) shape) rather than ~12 eager operations per process
+_rpy_from_quat_jit = jax.jit(rpy_from_quat)
+
+
+def initial_rpy_deg(q_nb) -> np.ndarray:
+    """(3,) deg: roll, pitch, yaw of one attitude quaternion (a solution's start), on the host."""
+    q = np.asarray(q_nb, np.float64)
+    return np.rad2deg(np.asarray(_executables.call("rpy_from_quat", _rpy_from_quat_jit, q)))
 
 
 def trim(tree, n: int):
