@@ -40,6 +40,7 @@ through the INS, so its uncertainty is the INS's position uncertainty over that 
 """
 
 import dataclasses
+from functools import partial
 from typing import NamedTuple
 
 import jax
@@ -550,9 +551,9 @@ def joint_problem(
     Raises:
         ValueError: on malformed input or a missing smoothness prior.
     """
-    initial = initial._replace(t=jnp.asarray(imu.t[0], jnp.float64))
-    pj.validate_inputs(initial, imu)
     t = np.asarray(imu.t)
+    initial = initial._replace(t=jax.device_put(np.float64(t[0])))
+    pj.validate_inputs(initial, imu)
     K = knot_count(float(t[-1] - t[0]), knot_spacing_s)
     gyro_bi = priors.gyro_bias_instability_deg_h
     accel_bi = priors.accel_bias_instability_mg
@@ -578,52 +579,73 @@ def joint_problem(
             "instability (drop.toml [imu] or PriorSpec)"
         )
     t_mid = np.concatenate([t[:1], 0.5 * (t[1:] + t[:-1])])
-    basis = spline_basis(jnp.asarray(t_mid), float(t[0]), float(knot_spacing_s), K)
     if coef0 is None:
         level = np.concatenate([priors.gyro_level, priors.accel_level])
         coef0 = np.tile(level, (K, 1))
-    coef0 = jnp.asarray(coef0, jnp.float64)
+    coef0 = np.asarray(coef0, np.float64)
     if coef0.shape != (K, 6):
         raise ValueError(f"coef0 must have shape ({K}, 6), got {coef0.shape}")
-    f64 = lambda x: jnp.asarray(x, jnp.float64)
+    # Host (NumPy) values, transferred once; the geometry (spline basis, tangent-plane fixes,
+    # ECEF reference, prior attitude) in one program (run_program): as eager JAX operations
+    # they were ~55 small programs to trace, lower and load in every process.
+    put = lambda x: jax.device_put(np.asarray(x, np.float64))  # noqa: E731
     if aircraft is None:
-        r_ref = pj.geodetic_to_ecef(initial.lat_rad, initial.lon_rad, initial.h_m)
-        A = jnp.eye(3)
-        anchor_mean = jnp.zeros(3)
+        ref = (initial.lat_rad, initial.lon_rad, initial.h_m)
+        A = np.eye(3)
+        anchor_mean = np.zeros(3)
     else:
         ac = aircraft.aircraft
-        r_ref = pj.geodetic_to_ecef(ac.lat_rad, ac.lon_rad, ac.h_m)
-        A = f64(aircraft.C_na)
-        anchor_mean = f64(priors.anchor)
+        ref = (ac.lat_rad, ac.lon_rad, ac.h_m)
+        A = np.asarray(aircraft.C_na, np.float64)
+        anchor_mean = np.asarray(priors.anchor, np.float64)
+    ref = tuple(np.float64(x) for x in ref)
+    basis, tfixes, r_ref, rpy0 = run_program(
+        "joint_problem_geometry", _problem_geometry, t_mid, np.float64(t[0]),
+        np.float64(knot_spacing_s), fixes, np.asarray(origin, np.float64), ref,
+        np.asarray(initial.q_nb, np.float64), n_coef=K,
+    )  # fmt: skip
     pr = JointPriors(
-        pj.rpy_from_quat(initial.q_nb),
-        f64(priors.rpy_sigma_deg) * DEG,
-        f64(initial.v_n),
-        f64(priors.v_sigma_m_s),
-        anchor_mean,
-        f64(priors.anchor_sigma_m),
-        f64(priors.lever_arm_b),
-        f64(priors.lever_arm_sigma_m),
-        f64(priors.position_bias_sigma_m),
-        f64(priors.gyro_level),
-        f64(priors.gyro_level_sigma),
-        f64(priors.accel_level),
-        f64(priors.accel_level_sigma),
-        f64(g_step),
-        f64(a_step),
-        jnp.full(3, float(priors.gyro_scale_sigma)),
-        jnp.full(3, float(priors.accel_scale_sigma)),
-        jnp.full(6, float(priors.gyro_misalign_sigma_rad)),
-        jnp.full(6, float(priors.accel_misalign_sigma_rad)),
+        rpy0,
+        put(np.asarray(priors.rpy_sigma_deg, np.float64) * DEG),
+        put(initial.v_n),
+        put(priors.v_sigma_m_s),
+        put(anchor_mean),
+        put(priors.anchor_sigma_m),
+        put(priors.lever_arm_b),
+        put(priors.lever_arm_sigma_m),
+        put(priors.position_bias_sigma_m),
+        put(priors.gyro_level),
+        put(priors.gyro_level_sigma),
+        put(priors.accel_level),
+        put(priors.accel_level_sigma),
+        put(g_step),
+        put(a_step),
+        put(np.full(3, float(priors.gyro_scale_sigma))),
+        put(np.full(3, float(priors.accel_scale_sigma))),
+        put(np.full(6, float(priors.gyro_misalign_sigma_rad))),
+        put(np.full(6, float(priors.accel_misalign_sigma_rad))),
     )
     return JointProblem(
         imu,
-        pj.tangent_fixes(fixes, f64(origin)),
+        tfixes,
         basis,
-        f64(t[0]),
-        f64(knot_spacing_s),
-        coef0,
-        PositionAnchor(r_ref, A),
+        put(t[0]),
+        put(knot_spacing_s),
+        put(coef0),
+        PositionAnchor(r_ref, put(A)),
         pr,
-        f64(origin),
+        put(origin),
+    )
+
+
+@partial(jax.jit, static_argnames=("n_coef",))
+def _problem_geometry(t_mid, t0, spacing_s, fixes, origin, ref_llh, q_nb, n_coef):
+    """The joint problem's spline basis, tangent-plane fixes, ECEF anchor reference and prior
+    attitude, in one program."""
+    basis = spline_basis(t_mid, t0, spacing_s, n_coef)
+    return (
+        basis,
+        pj.tangent_fixes(fixes, origin),
+        pj.geodetic_to_ecef(*ref_llh),
+        pj.rpy_from_quat(q_nb),
     )
