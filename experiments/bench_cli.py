@@ -218,8 +218,12 @@ def report(results: dict) -> None:
         label = "Euler-IC re-fit, warm, with the process's one-time program loading shared out"
         targets.append(target(label, max(with_programs) * 1e3, 50, "ms", True))
     load = os.getloadavg() if hasattr(os, "getloadavg") else None
+    from importlib.metadata import version
+
     write_results(
         __file__, targets, load_average_at_start=LOAD_AT_START, load_average_at_end=load,
+        # ml_dtypes 0.7.0 costs every process ~1 s CPU at import (pyproject pins < 0.7)
+        versions={p: version(p) for p in ("jax", "jaxlib", "ml_dtypes", "numpy")},
         commands=results, rows=rows,
     )  # fmt: skip
 

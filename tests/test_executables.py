@@ -9,7 +9,8 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 
-# A scan (the kind of program whose tracing costs a warm process seconds) through call().
+# A scan (the kind of program whose tracing costs a warm process seconds) and a LAPACK call
+# through call().
 SCRIPT = """
 import json, sys
 import jax
@@ -25,7 +26,11 @@ def walk(x0, steps, *, scale):
     def body(x, s):
         x = jnp.sin(x) * scale + s
         return x, x
-    return jax.lax.scan(body, x0, steps)
+    last, xs = jax.lax.scan(body, x0, steps)
+    # an LU solve (a LAPACK custom call): a process that only loads the stored program must
+    # bind jaxlib's LAPACK kernels first (it segfaulted in lapack_dgetrf otherwise)
+    a = jnp.eye(3) * 2.0 + jnp.outer(xs[:3], xs[:3])
+    return last + jnp.linalg.solve(a, xs[:3]).sum(), xs
 
 walk_jit = jax.jit(walk, static_argnames=("scale",))
 steps = jnp.linspace(0.0, 1.0, 257)
