@@ -444,23 +444,68 @@ def _settings_to_raw(
     return out
 
 
-def _table_writer(df: pd.DataFrame) -> Callable[[Path], None]:
+def _table_writer(df: pd.DataFrame | _Columns) -> Callable[[Path], None]:
     def write(p: Path) -> None:
         _write_table(df, p)
 
     return write
 
 
-def _write_table(df: pd.DataFrame, p: Path) -> None:
+class _Columns:
+    """A table converted once to Arrow (float NaN as null, as pandas writes them: an empty CSV
+    cell, a Parquet null), shared by its Parquet and CSV writers (`write_solution` writes
+    both from one conversion). A numeric table's columns go to Arrow without a pandas copy.
+
+    Args:
+        df: the table.
+        columns: the columns to write, in order (default all).
+        t_offset: s added to a ``t`` column (`write_solution`'s epoch).
+    """
+
+    def __init__(self, df: pd.DataFrame, columns=None, t_offset: float | None = None) -> None:
+        import pyarrow as pa
+
+        columns = list(df.columns) if columns is None else list(columns)
+        number = (pd.api.types.is_float_dtype, pd.api.types.is_integer_dtype)
+        self.numeric = (
+            df.columns.is_unique
+            and bool(columns)
+            and all(any(f(df[c].dtype) for f in number) for c in columns)
+        )
+        self._frame = None
+        if self.numeric:
+            arrays = {str(c): df[c].to_numpy() for c in columns}
+            if t_offset is not None and "t" in arrays:
+                arrays["t"] = arrays["t"].astype(np.float64) + t_offset
+            self.table = pa.table({c: pa.array(v, from_pandas=True) for c, v in arrays.items()})
+        else:
+            frame = df[columns].reset_index(drop=True).copy()
+            if t_offset is not None and "t" in frame.columns:
+                frame["t"] = frame["t"].to_numpy(dtype=np.float64) + t_offset
+            self.table = pa.Table.from_pandas(frame, preserve_index=False)
+            self._frame = frame
+
+    @property
+    def frame(self) -> pd.DataFrame:
+        """The table as pandas (the CSV writer of a non-numeric table)."""
+        if self._frame is None:
+            self._frame = self.table.to_pandas()
+        return self._frame
+
+
+def _write_table(df: pd.DataFrame | _Columns, p: Path) -> None:
+    cols = df if isinstance(df, _Columns) else _Columns(df)
     if p.suffix.lower() == ".parquet":
-        df.to_parquet(p, index=False)
-    elif len(df.columns) and all(
-        pd.api.types.is_float_dtype(d) or pd.api.types.is_integer_dtype(d) for d in df.dtypes
-    ):
-        _write_numeric_csv(df, p)
+        import pyarrow.parquet as pq
+
+        # No dictionary encoding: a navigation table's floats are all distinct, so building a
+        # dictionary per column only to drop it cost 8x the write (and a larger file).
+        pq.write_table(cols.table, p, use_dictionary=False)
+    elif cols.numeric:
+        _write_numeric_csv(cols.table, p)
     else:
         # pandas writes float64 with the shortest repr that round-trips exactly.
-        df.to_csv(p, index=False, lineterminator="\n")
+        cols.frame.to_csv(p, index=False, lineterminator="\n")
 
 
 # Temporary entries: ``.pdpas-tmp-<host>-<pid>-<hex>-<name>`` (a folder being built) and
@@ -588,21 +633,30 @@ def swap_in(src: Path, dst: Path) -> None:
         os.replace(src, dst)
 
 
-def _write_numeric_csv(df: pd.DataFrame, p: Path) -> None:
-    """A numeric table as CSV through pyarrow (about 10x faster than pandas): floats in their
-    shortest exactly round-tripping form, with ``.0`` added to integral values (``123456.0``,
-    ``-0.0``, as pandas writes them) so that a reader infers float64 again; NaN as empty."""
+def _write_numeric_csv(table, p: Path) -> None:
+    """A numeric Arrow table (`_Columns`) as CSV through pyarrow (about 10x faster than
+    pandas): floats in their shortest exactly round-tripping form, with ``.0`` added to
+    integral values (``123456.0``, ``-0.0``, as pandas writes them) so that a reader infers
+    float64 again; null (NaN) as empty."""
     import pyarrow as pa
     import pyarrow.compute as pc
     import pyarrow.csv as pacsv
 
-    table = pa.Table.from_pandas(df, preserve_index=False)
     cols = []
     for col in table.columns:
         if pa.types.is_floating(col.type):
+            col = col.combine_chunks()
             text = pc.cast(col, pa.string())
-            integral = pc.invert(pc.match_substring_regex(text, "[.eEn]"))
-            col = pc.if_else(integral, pc.binary_join_element_wise(text, ".0", ""), text)
+            x = col.to_numpy(zero_copy_only=False)
+            integral = np.isfinite(x) & (x == np.trunc(x))  # null reads as NaN: not integral
+            if integral.any():
+                # only the few integral values are looked at as text (Arrow writes 1.0 as
+                # "1" and 1e16 as "1e+16": the first gets ".0", the second stays)
+                sub = pc.take(text, pa.array(np.flatnonzero(integral)))
+                plain = pc.invert(pc.match_substring_regex(sub, "[.eEn]"))
+                sub = pc.if_else(plain, pc.binary_join_element_wise(sub, ".0", ""), sub)
+                text = pc.replace_with_mask(text, pa.array(integral), sub)
+            col = text
         cols.append(col)
     table = pa.Table.from_arrays(cols, names=table.column_names)
     pacsv.write_csv(
@@ -664,11 +718,11 @@ def write_solution(
             column=missing[0],
         )
     rest = [c for c in trajectory_df.columns if c not in TRAJECTORY_COLUMNS]
-    traj = trajectory_df[list(TRAJECTORY_COLUMNS) + rest].reset_index(drop=True).copy()
-    traj["t"] = traj["t"].to_numpy(dtype=np.float64) + float(epoch)
+    # one conversion for both files
+    table = _Columns(trajectory_df, list(TRAJECTORY_COLUMNS) + rest, t_offset=float(epoch))
     files: dict[str, Callable[[Path], None]] = {
-        "trajectory.parquet": _table_writer(traj),  # Parquet first: the primary format
-        "trajectory.csv": _table_writer(traj),
+        "trajectory.parquet": _table_writer(table),  # Parquet first: the primary format
+        "trajectory.csv": _table_writer(table),
         "summary.json": _json_writer(summary),
     }
     if geojson is not None:
