@@ -3,9 +3,17 @@
 import io
 
 import numpy as np
+import pytest
 from PIL import Image
 
-from pdpas_jax.app._plotting import FigurePool, new_figure, plot_line, save_figure
+from pdpas_jax.app._plotting import (
+    DPI,
+    FigurePool,
+    new_figure,
+    plot_line,
+    png_bytes,
+    save_figure,
+)
 
 
 def _draw(fig, axes, k: int) -> None:
@@ -40,3 +48,24 @@ def test_pool_draws_what_a_fresh_figure_draws(tmp_path):
         assert np.array_equal(pooled, fresh), f"figure {k} differs"
     assert pool.new(3)[0] is fig  # one Figure per layout
     assert pool.new(2)[0] is not fig
+
+
+def test_png_bytes_round_trip_opaque_and_transparent():
+    rng = np.random.default_rng(3)
+    for opaque in (True, False):
+        rgba = rng.integers(0, 256, size=(37, 53, 4), dtype=np.uint8)
+        if opaque:
+            rgba[..., 3] = 255
+        img = Image.open(io.BytesIO(png_bytes(rgba, 110)))
+        assert img.mode == ("RGB" if opaque else "RGBA")
+        assert np.array_equal(np.asarray(img), rgba[..., :3] if opaque else rgba)
+        assert img.info["dpi"] == pytest.approx((110, 110), abs=0.01)
+
+
+def test_save_figure_writes_the_pixels_savefig_renders(tmp_path):
+    fig, axes = new_figure(2)
+    _draw(fig, axes, 1)
+    ours = _pixels(fig, tmp_path / "ours.png")
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=DPI)
+    assert np.array_equal(ours, np.asarray(Image.open(buf).convert("RGB")))

@@ -29,13 +29,14 @@ from ._html import finite as _finite
 from ._plotting import EVENT_STYLES as _EVENTS
 from ._plotting import (
     MAX_POINTS,
-    FigurePool,
+    canvas_figure,
     few_ticks,
     figure_legend,
     grid_box,
     minmax_indices,
     plot_line,
     save_figure,
+    shared_pool,
 )
 
 __all__ = ["CAPTIONS", "write_figures", "descent_plan_figure"]
@@ -66,6 +67,11 @@ CAPTIONS: dict[str, str] = {
     "±2σ band (shaded): an honest uncertainty holds about 95% of the error inside the band.",
 }
 
+
+#: Axes titles at the top of the axes (a stated ``y`` turns off Matplotlib's automatic title
+#: placement, which measures every tick label of the axes again at each draw to find the top;
+#: no figure here has x tick labels on top, so the title sits where it would anyway).
+_TITLE_Y = 1.0
 
 _geodetic_to_ned = jax.jit(geodetic_to_ned)  # one program, not ~20 eager operations per run
 
@@ -98,10 +104,11 @@ def _break_wraps(y: np.ndarray) -> np.ndarray:
 
 class _Context:
     """What every figure needs: the time origin, events, outage spans, the references and the
-    figures of each layout (`FigurePool`: the figures of one layout are drawn on one `Figure`)."""
+    figures of each layout (the process's `FigurePool`: the figures of one layout are drawn on
+    one `Figure`)."""
 
     def __init__(self, solutions, drop, events):
-        self.figures = FigurePool()
+        self.figures = shared_pool()
         fm = events.get("first_motion")
         if fm is None and drop is not None:
             fm = drop.settings.first_motion
@@ -230,17 +237,22 @@ def _velocity_figure(ctx, solutions, a, b, title, path) -> Path:
     return _finish(fig, axes, title, path)
 
 
-def _position_figure(ctx, solutions, path) -> Path:
+def _position_layout():
+    """Three time panels sharing x beside a map panel."""
     size = (13.0, 8.5)
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=size)
+    fig = canvas_figure(size)
     gs = fig.add_gridspec(3, 2, width_ratios=(1.5, 1.0), **grid_box(size, wspace=0.2))
     axes = [fig.add_subplot(gs[0, 0])]
     axes += [fig.add_subplot(gs[i, 0], sharex=axes[0]) for i in (1, 2)]
     ax_map = fig.add_subplot(gs[:, 1])
     for ax in (*axes, ax_map):
         few_ticks(ax)
+    return fig, (tuple(axes), ax_map)
+
+
+def _position_figure(ctx, solutions, path) -> Path:
+    fig, (axes, ax_map) = ctx.figures.layout(("position",), _position_layout)
+    axes = list(axes)
     sources = [
         (n, df, dict(color=_colour(n, i), lw=1.2)) for i, (n, df) in enumerate(solutions.items())
     ]
@@ -275,7 +287,7 @@ def _position_figure(ctx, solutions, path) -> Path:
                 ax_map.annotate(label, en, textcoords="offset points", xytext=(5, 5), fontsize=8)
     ax_map.set_xlabel("east, m")
     ax_map.set_ylabel("north, m")
-    ax_map.set_title("map view (origin: DZ point)", fontsize=10)
+    ax_map.set_title("map view (origin: DZ point)", fontsize=10, y=_TITLE_Y)
     ax_map.set_aspect("equal", adjustable="datalim")
     ax_map.grid(True, alpha=0.4)
     return _finish(fig, axes + [ax_map], "Position in the local tangent plane", path)
@@ -372,7 +384,7 @@ def _uncertainty_figure(ctx, name, df, error, path) -> Path | None:
         if ws is not None and q in ws.columns:
             plot_line(ax, ctx.since(ws), ws[q], color="k", lw=0.9, label="error")
         _decorate(ax, ctx, f"{label}, {unit}", shade=True)
-        ax.set_title(label, fontsize=9)
+        ax.set_title(label, fontsize=9, y=_TITLE_Y)
     axes[0, 0].set_xlim(ctx.t_start - ctx.t0, ctx.t_end - ctx.t0)
     return _finish(fig, axes, f"'{name}': errors inside the reported uncertainty", path)
 
@@ -402,6 +414,11 @@ def write_figures(
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    with shared_pool().lock:
+        return _draw_figures(out, solutions, drop, events, errors)
+
+
+def _draw_figures(out: Path, solutions, drop, events, errors) -> list[Path]:
     solutions = {k: v for k, v in solutions.items() if v is not None and len(v)}
     ctx = _Context(solutions, drop, dict(events))
     errors = {k: v for k, v in (errors or {}).items() if v}
@@ -486,13 +503,23 @@ def descent_plan_figure(
     w = _window(traj, a, b)
     if w is None or len(w) < 2:
         return None
-    size = (8.5, 8.5)
-    from matplotlib.figure import Figure
+    pool = shared_pool()
+    with pool.lock:
+        fig, ax = pool.layout(("descent_plan",), _plan_layout)
+        return _plan(fig, ax, path, w, t, traj, events, impact, target, origin)
 
-    fig = Figure(figsize=size)
+
+def _plan_layout():
+    size = (8.5, 8.5)
+    fig = canvas_figure(size)
     ax = fig.add_subplot(1, 1, 1)
     fig.subplots_adjust(**{k: v for k, v in grid_box(size).items() if "space" not in k})
     few_ticks(ax)
+    return fig, ax
+
+
+def _plan(fig, ax, path, w, t, traj, events, impact, target, origin) -> Path:
+    """Draw the plan view of window ``w`` of ``traj`` on the pooled ``fig`` / ``ax``."""
     n, e = (w[c].to_numpy(dtype=np.float64) for c in ("n", "e"))
     i = np.union1d(minmax_indices(n, MAX_POINTS // 2), minmax_indices(e, MAX_POINTS // 2))
     ax.plot(e[i], n[i], color="tab:red", lw=1.4, label="ground track (solution)")
@@ -526,6 +553,7 @@ def descent_plan_figure(
                 f"miss {impact['miss_distance_m']:.1f} m at {impact['miss_bearing_deg']:.0f} deg "
                 "from the target",
                 fontsize=10,
+                y=_TITLE_Y,
             )
     ax.set_xlabel("east, m")
     ax.set_ylabel("north, m")

@@ -1,14 +1,24 @@
 """The figure pipeline shared by every PNG the application draws: the resolution, the event
 styles, series decimated to what a screen shows, a new figure and its one way to disk.
 
-Matplotlib is used through `matplotlib.figure.Figure` objects only (no pyplot, no global state,
-no backend switch): ``Figure.savefig`` renders PNG with Agg. It is imported where a figure is
-made, not with this module: the constants here are read by commands that draw nothing, and
-Matplotlib's import costs most of a second.
+Matplotlib is used through `matplotlib.figure.Figure` objects only (no pyplot, no global
+backend): each figure is made at `DPI` with its own Agg canvas (`canvas_figure`), so that
+``savefig`` neither switches canvases nor changes the figure's resolution, and the canvas keeps
+its renderer and text-metrics cache from one figure drawn on it to the next. It is imported
+where a figure is made, not with this module: the constants here are read by commands that draw
+nothing, and Matplotlib's import costs most of a second.
+
+The figures of a process are drawn on the figures of `shared_pool` (one `Figure` per layout,
+emptied between figures), so that the second drop a process writes (a campaign's worker, a
+replay, a benchmark) creates no axes, ticks or canvas again.
 """
 
 from __future__ import annotations
 
+import struct
+import threading
+import zlib
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -24,11 +34,14 @@ __all__ = [
     "minmax_indices",
     "plot_line",
     "grid_box",
+    "canvas_figure",
     "new_figure",
     "FigurePool",
+    "shared_pool",
     "few_ticks",
     "figure_legend",
     "save_figure",
+    "png_bytes",
 ]
 
 #: Resolution of every PNG, dots per inch (an 11 in wide figure is 1210 px).
@@ -100,6 +113,16 @@ def grid_box(size: tuple[float, float], hspace: float = 0.12, wspace: float = 0.
     }
 
 
+def canvas_figure(size: tuple[float, float]) -> Figure:
+    """An empty `Figure` of ``size`` inches at `DPI` with its own Agg canvas."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=size, dpi=DPI)
+    FigureCanvasAgg(fig)
+    return fig
+
+
 def new_figure(
     nrows: int,
     ncols: int = 1,
@@ -110,9 +133,7 @@ def new_figure(
 ) -> tuple[Figure, np.ndarray]:
     """A figure of ``size`` inches with an (nrows, ncols) array of axes in fixed margins
     (`grid_box`); ``hspace`` / ``wspace`` are fractions of the mean axes height / width."""
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=size)
+    fig = canvas_figure(size)
     axes = fig.subplots(
         nrows, ncols, sharex=sharex, squeeze=False, gridspec_kw=grid_box(size, hspace, wspace)
     )
@@ -135,7 +156,9 @@ class FigurePool:
     """
 
     def __init__(self) -> None:
-        self._figures: dict[tuple, tuple[Figure, np.ndarray]] = {}
+        self._figures: dict[tuple, tuple[Figure, Any]] = {}
+        #: held while a figure of this pool is drawn and saved (figures are not thread-safe)
+        self.lock = threading.RLock()
 
     def new(
         self,
@@ -148,12 +171,27 @@ class FigurePool:
     ) -> tuple[Figure, np.ndarray]:
         """`new_figure`'s figure and axes, reused (emptied) when this layout was drawn before."""
         key = (nrows, ncols, tuple(size), sharex, hspace, wspace)
+        return self.layout(key, lambda: new_figure(nrows, ncols, size, sharex, hspace, wspace))
+
+    def layout(self, key: tuple, build: Callable[[], tuple[Figure, Any]]) -> tuple[Figure, Any]:
+        """The figure and axes ``build()`` makes (once per ``key``), emptied for a new figure.
+
+        ``key`` names the layout (``build`` must always make the same one for it); the axes
+        come back as ``build`` returned them."""
         if key not in self._figures:
-            self._figures[key] = new_figure(nrows, ncols, size, sharex, hspace, wspace)
+            self._figures[key] = build()
             return self._figures[key]
         fig, axes = self._figures[key]
         _empty(fig)
         return fig, axes
+
+
+_SHARED = FigurePool()
+
+
+def shared_pool() -> FigurePool:
+    """The process's `FigurePool` (hold its ``lock`` while drawing on its figures)."""
+    return _SHARED
 
 
 def _empty(fig: Figure) -> None:
@@ -205,8 +243,50 @@ def figure_legend(fig: Figure, handles: list, labels: list[str]) -> None:
 
 
 def save_figure(fig: Figure, path: str | Path) -> Path:
-    """Render ``fig`` as PNG at `DPI` to ``path`` (zlib level 1: a few % larger files, several
-    times faster to compress than the default level 6)."""
+    """Render ``fig`` with Agg at `DPI` and write it to ``path`` as PNG (`png_bytes`).
+
+    A figure of `canvas_figure` (Agg canvas, made at `DPI`) is drawn on its own canvas, which
+    keeps its renderer between figures; any other goes through ``Figure.savefig``."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
     path = Path(path)
-    fig.savefig(path, dpi=DPI, pil_kwargs={"compress_level": 1})
+    canvas = fig.canvas
+    if not isinstance(canvas, FigureCanvasAgg) or fig.dpi != DPI:
+        fig.savefig(path, dpi=DPI, pil_kwargs={"compress_level": 1})
+        return path
+    canvas.draw()
+    path.write_bytes(png_bytes(np.asarray(canvas.buffer_rgba()), DPI))
     return path
+
+
+def png_bytes(rgba: np.ndarray, dpi: float) -> bytes:
+    """A PNG file of an (H, W, 4) uint8 image: RGB when it is opaque (every figure here),
+    else RGBA; each row with the PNG "up" filter, deflated at zlib level 1, and the
+    resolution in a ``pHYs`` chunk.
+
+    Pillow's encoder (what ``savefig`` uses) chooses a filter per row by trying all five;
+    on a figure (white, a few thin lines) the "up" filter alone gives as small a file at
+    less than half the time (the rendering dominates either way; the pixels are the same).
+    """
+    h, w = rgba.shape[:2]
+    opaque = bool((rgba[..., 3] == 255).all())
+    px = rgba[..., :3] if opaque else rgba
+    rows = np.ascontiguousarray(px).reshape(h, -1)
+    raw = np.empty((h, rows.shape[1] + 1), np.uint8)
+    raw[:, 0] = 2  # filter "up": each byte minus the one above it (mod 256)
+    raw[0, 1:] = rows[0]
+    np.subtract(rows[1:], rows[:-1], out=raw[1:, 1:])
+    ppm = round(dpi / 0.0254)
+
+    def chunk(tag: bytes, body: bytes) -> bytes:
+        return struct.pack(">I", len(body)) + tag + body + struct.pack(">I", zlib.crc32(tag + body))
+
+    return b"".join(
+        (
+            b"\x89PNG\r\n\x1a\n",
+            chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 2 if opaque else 6, 0, 0, 0)),
+            chunk(b"pHYs", struct.pack(">IIB", ppm, ppm, 1)),
+            chunk(b"IDAT", zlib.compress(raw.tobytes(), 1)),
+            chunk(b"IEND", b""),
+        )
+    )
