@@ -9,19 +9,26 @@ Two drops, simulated and processed once, the `ProcessResult` cached (pickle) in
   IMU samples; the drops of ``bench_campaign.py``), processed with the best method.
 
 Each drop's outputs are written ``REPEATS`` times into a fresh folder after one untimed write
-(the first write includes Matplotlib's font cache and first imports); the targets are the
-medians. Both the wall time and the CPU time of the process (``time.process_time``, all its
-threads) are recorded: on a shared machine the wall time also measures the other load, the CPU
-time does not (the writing is single-threaded, so on an idle core the two agree). The
-``figures`` step (logged by `write_outputs`) and the sizes of the written files are recorded.
+(the first write includes Matplotlib's import, font cache and the first figure of each layout);
+the targets are the medians. The first write is also timed in a fresh process of its own (what
+one ``pdpas process`` pays: the result unpickled, then one write; reported as "fresh process").
+The campaign's ``--outputs minimal`` (`pdpas_jax.app._campaign.write_minimal_outputs`: the
+contract's files only) is timed the same way. Both the wall time and the CPU time of the
+process (``time.process_time``, all its threads) are recorded: on a shared machine the wall
+time also measures the other load, the CPU time far less (the writing is single-threaded, so on
+an idle core the two agree); the load average is recorded. The ``figures`` step (logged by
+`write_outputs`) and the sizes of the written files are recorded.
 
-Run: ``python experiments/bench_outputs.py [--label NAME]`` (writes
+Run: ``nice -n 5 python experiments/bench_outputs.py [--label NAME]`` (writes
 ``experiments/results/bench_outputs.json``, or ``bench_outputs_NAME.json``).
 """
 
 import argparse
+import json
+import os
 import pickle
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -36,6 +43,7 @@ from _common import target, write_results  # noqa: E402
 
 import pdpas_jax as pj  # noqa: E402
 from pdpas_jax.app import StepLog, process_drop, write_outputs  # noqa: E402
+from pdpas_jax.app._campaign import write_minimal_outputs  # noqa: E402
 
 REPEATS = 3
 TARGET_S = 1.0
@@ -67,53 +75,98 @@ def processed(name: str):
     return result
 
 
-def time_writes(name: str, result) -> dict:
-    primary = "best"
-    times, cpu, figures_s = [], [], []
+def _write(result, out: Path, outputs: str) -> tuple[float, float, float]:
+    """(wall s, CPU s, figures step s) of one write of ``outputs`` into ``out``."""
+    log = StepLog(None)
+    c0, t0 = time.process_time(), time.perf_counter()
+    if outputs == "full":
+        write_outputs(result, out, "best", log)
+    else:
+        write_minimal_outputs(result, out, "best")
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    return wall, cpu, next((s["seconds"] for s in log.steps if s["step"] == "figures"), 0.0)
+
+
+def fresh_process(name: str, outputs: str) -> dict:
+    """One write in a new Python process (``--child``): what one ``pdpas process`` pays."""
+    cmd = [sys.executable, __file__, "--child", name, outputs]
+    line = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout.splitlines()[-1]
+    return json.loads(line)
+
+
+def _child(name: str, outputs: str) -> None:
+    result = processed(name)
     with tempfile.TemporaryDirectory() as tmp:
-        for k in range(REPEATS + 1):
-            out = Path(tmp) / f"run{k}"
-            log = StepLog(None)
-            c0, t0 = time.process_time(), time.perf_counter()
-            write_outputs(result, out, primary, log)
-            times.append(time.perf_counter() - t0)
-            cpu.append(time.process_time() - c0)
-            figures_s.append(next((s["seconds"] for s in log.steps if s["step"] == "figures"), 0))
-        sizes = {p.name: p.stat().st_size for p in sorted(out.iterdir()) if p.is_file()}
-    n = len(result.frames[primary])
-    print(
-        f"  {name}: {n} rows, wall {', '.join(f'{t:.2f}' for t in times)} s, "
-        f"CPU {', '.join(f'{t:.2f}' for t in cpu)} s",
-        flush=True,
-    )
-    return {
-        "drop": name,
-        "rows": n,
-        "methods": list(result.frames),
-        "first_s": times[0],
-        "median_s": statistics.median(times[1:]),
-        "runs_s": times[1:],
-        "first_cpu_s": cpu[0],
-        "median_cpu_s": statistics.median(cpu[1:]),
-        "runs_cpu_s": cpu[1:],
-        "figures_median_s": statistics.median(figures_s[1:]),
-        "files": sizes,
-    }
+        wall, cpu, fig = _write(result, Path(tmp) / "out", outputs)
+    print(json.dumps({"wall_s": wall, "cpu_s": cpu, "figures_s": fig}))
+
+
+def time_writes(name: str, result) -> dict:
+    row = {"drop": name, "rows": len(result.frames["best"]), "methods": list(result.frames)}
+    for outputs in ("full", "minimal"):
+        fresh = fresh_process(name, outputs)
+        times, cpu, figures_s = [], [], []
+        with tempfile.TemporaryDirectory() as tmp:
+            for k in range(REPEATS + 1):
+                out = Path(tmp) / f"run{k}"
+                w, c, f = _write(result, out, outputs)
+                times.append(w)
+                cpu.append(c)
+                figures_s.append(f)
+            sizes = {p.name: p.stat().st_size for p in sorted(out.iterdir()) if p.is_file()}
+        print(
+            f"  {name} {outputs}: {row['rows']} rows, fresh process {fresh['wall_s']:.2f} s "
+            f"(CPU {fresh['cpu_s']:.2f}); in process wall {', '.join(f'{t:.2f}' for t in times)}"
+            f" s, CPU {', '.join(f'{t:.2f}' for t in cpu)} s",
+            flush=True,
+        )
+        key = "" if outputs == "full" else "minimal_"
+        row.update(
+            {
+                f"{key}fresh_process_s": fresh["wall_s"],
+                f"{key}fresh_process_cpu_s": fresh["cpu_s"],
+                f"{key}first_s": times[0],
+                f"{key}median_s": statistics.median(times[1:]),
+                f"{key}runs_s": times[1:],
+                f"{key}first_cpu_s": cpu[0],
+                f"{key}median_cpu_s": statistics.median(cpu[1:]),
+                f"{key}runs_cpu_s": cpu[1:],
+                f"{key}files": sizes,
+            }
+        )
+        if outputs == "full":
+            row["figures_median_s"] = statistics.median(figures_s[1:])
+            row["figures_fresh_process_s"] = fresh["figures_s"]
+    return row
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--label", help="suffix of the results file (e.g. before)")
     ap.add_argument("--drops", nargs="*", default=list(DROPS), choices=list(DROPS))
+    ap.add_argument("--child", nargs=2, metavar=("DROP", "OUTPUTS"), help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.child:
+        _child(*args.child)
+        return
+    load_start = os.getloadavg()
     rows = [time_writes(name, processed(name)) for name in args.drops]
     targets = []
     for r in rows:
         what = f"write_outputs {r['drop']} ({r['rows']} rows)"
         targets.append(target(f"{what}, CPU", r["median_cpu_s"], TARGET_S, "s", True))
         targets.append(target(f"{what}, wall", r["median_s"], TARGET_S, "s", True))
+        fresh = f"{what}, fresh process"
+        targets.append(target(f"{fresh}, CPU", r["fresh_process_cpu_s"], TARGET_S, "s", True))
+        targets.append(target(f"{fresh}, wall", r["fresh_process_s"], TARGET_S, "s", True))
     script = __file__ if not args.label else f"bench_outputs_{args.label}.py"
-    write_results(script, targets, rows=rows, pdpas_jax=pj.__file__)
+    write_results(
+        script,
+        targets,
+        rows=rows,
+        load_average={"start": load_start, "end": os.getloadavg()},
+        pdpas_jax=pj.__file__,
+    )
 
 
 if __name__ == "__main__":

@@ -196,3 +196,29 @@ def test_cli_montecarlo_rejects_bad_requests(tmp_path, capsys):
     assert main(["montecarlo", "--n", "0", "--out", str(tmp_path / "x")]) == 2
     err = capsys.readouterr().err
     assert "bogus" in err and "Traceback" not in err
+
+
+def test_outputs_minimal_in_a_worker_process(campaign, tmp_path):
+    """``--outputs minimal`` written by a spawned worker: the contract's files only, the
+    trajectory exactly the drop's table (the full outputs: the CLI test above, whose two
+    batches are written by a worker too)."""
+    import pandas as pd
+
+    from pdpas_jax.app._campaign import _OutputWriter
+
+    res = next(iter(campaign.results.values()))
+    ticks = []
+    with _OutputWriter(1, "minimal", None) as writer:
+        writer.submit([(res, tmp_path / "min", tmp_path / "final")], lambda: ticks.append(1))
+        writer.wait()
+    assert ticks == [1] and writer.seconds > 0
+    files = sorted(p.name for p in (tmp_path / "min").iterdir())
+    assert files == ["summary.json", "track.kml", "trajectory.csv", "trajectory.parquet"]
+    summary = json.loads((tmp_path / "min" / "summary.json").read_text())
+    assert summary["outputs"] == "minimal" and "report" not in summary
+    assert summary["drop"] == res.summary["drop"] and "easting_m" in summary["impact"]
+    traj = pd.read_csv(tmp_path / "min" / "trajectory.csv")
+    frame = res.frames["best"]
+    assert list(traj.columns[: len(frame.columns)]) == list(frame.columns)
+    assert np.array_equal(traj[list(frame.columns)].to_numpy(), frame.to_numpy())
+    assert {"easting_m", "northing_m"} <= set(traj.columns)

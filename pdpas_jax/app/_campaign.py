@@ -33,6 +33,7 @@ tests shard over two CPU devices of one process).
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import sys
 import time
@@ -47,7 +48,7 @@ from jax.sharding import PartitionSpec as P
 
 from .._core.errors import DropError
 from .._data.drop import Drop
-from .._data.io import load_drop
+from .._data.io import load_drop, write_solution
 from .._estimation.gps import pad_fixes
 from ._best import BestInputs, _filter_and_smooth, best_inputs, best_solution, gate_failed
 from ._campaign_report import campaign_table, spread_table, write_campaign_report
@@ -57,10 +58,15 @@ from ._paths import OutputNames, OutputSet, retarget_report
 from ._pipeline import ProcessResult, finish_drop, write_outputs
 from ._prepare import Prepared, prepare_drop
 from ._progress import Progress
-from ._range import check_target
+from ._range import check_target, write_range_outputs
 from ._records import FIX_BUCKET, SHAPE_BUCKET, CampaignResult, pad_imu
 from ._steps import StepLog
 from ._unit import as_unit, with_unit_noise
+
+#: ``pdpas campaign --outputs``: each drop's outputs of ``pdpas process``, or the contract's only.
+OUTPUTS = ("full", "minimal")
+#: environment variable: the number of output worker processes (0: write in this process)
+WORKERS_ENV = "PDPAS_OUTPUT_WORKERS"
 
 MAX_BATCH = 32  # drops per compiled call (memory: ~120 MB per 10-minute 200 Hz drop in all)
 
@@ -399,6 +405,108 @@ def process_campaign(
 CAMPAIGN_FILES = ("campaign.csv", "campaign_spread.csv", "campaign_errors.png", "campaign.html")
 
 
+def write_minimal_outputs(
+    result: ProcessResult, out_dir: Path, primary: str = "best", crs: str | None = None
+) -> Path:
+    """The contract's outputs of one drop (``/work/shared/drop-format.md``): trajectory.csv
+    and .parquet (with easting/northing), summary.json and track.kml; no figures, report or
+    GeoJSON (``pdpas campaign --outputs minimal``)."""
+    summary = dict(result.summary)
+    summary["primary_method"] = primary
+    summary["outputs"] = "minimal"
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    frame, summary, _, _ = write_range_outputs(
+        out_dir, result, primary, summary, crs, figures=False
+    )
+    return write_solution(out_dir, frame, summary, epoch=0.0)
+
+
+def write_drop_outputs(
+    result: ProcessResult, staged: Path, final: Path, outputs: str = "full", crs=None
+) -> float:
+    """One drop's ``--outputs`` into ``staged`` (summary.json's report path naming ``final``);
+    returns the seconds it took."""
+    t0 = time.perf_counter()
+    if outputs == "minimal":
+        write_minimal_outputs(result, staged, "best", crs)
+    else:
+        write_outputs(result, staged, "best", StepLog(None), crs)
+        retarget_report(staged, final)
+    return time.perf_counter() - t0
+
+
+def output_workers(n_batches: int, n_drops: int) -> int:
+    """Worker processes writing the drops' outputs: ``PDPAS_OUTPUT_WORKERS`` when set, else
+    none for one batch on up to 2 cores (nothing to overlap with: the writing would only
+    add a process start), else half the cores (at least one, at most the drops): the other
+    half computes the next batch."""
+    env = os.environ.get(WORKERS_ENV)
+    if env is not None and env.strip():
+        try:
+            return max(0, int(env))
+        except ValueError:
+            raise ValueError(f"{WORKERS_ENV} must be a whole number, not {env!r}") from None
+    cores = os.cpu_count() or 1
+    if n_drops < 2 or (n_batches < 2 and cores <= 2):
+        return 0
+    return max(1, min(cores // 2, n_drops))
+
+
+def _worker_start() -> None:
+    jax.config.update("jax_enable_x64", True)  # the figures' GPS geometry is float64
+
+
+class _OutputWriter:
+    """Writes finished drops' outputs, in ``workers`` spawned processes (0: here, at once).
+
+    A spawned worker imports the package afresh (no fork of this multithreaded JAX process)
+    and keeps its figures from one drop to the next (`_plotting.shared_pool`). A drop is
+    sent without its solutions' JAX arrays (the writing reads the contract tables, events,
+    errors and summary only). An error in a worker is raised here, by `wait`."""
+
+    def __init__(self, workers: int, outputs: str, crs) -> None:
+        self.workers, self.outputs, self.crs = workers, outputs, crs
+        self.seconds = 0.0  # the writes' own time, summed over drops
+        self._pool = None
+        self._pending: list[list] = []  # futures of each submitted batch
+
+    def __enter__(self) -> _OutputWriter:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=exc[0] is None, cancel_futures=exc[0] is not None)
+
+    def submit(self, items: list[tuple[ProcessResult, Path, Path]], done) -> None:
+        """Write ``(result, staged folder, final folder)`` of each drop; ``done()`` per drop."""
+        if not self.workers:
+            for res, staged, final in items:
+                self.seconds += write_drop_outputs(res, staged, final, self.outputs, self.crs)
+                done()
+            return
+        if self._pool is None:
+            import multiprocessing as mp
+            from concurrent.futures import ProcessPoolExecutor
+
+            self._pool = ProcessPoolExecutor(
+                self.workers, mp_context=mp.get_context("spawn"), initializer=_worker_start
+            )
+        futures = []
+        for res, staged, final in items:
+            slim = dataclasses.replace(res, solutions={})
+            f = self._pool.submit(write_drop_outputs, slim, staged, final, self.outputs, self.crs)
+            f.add_done_callback(lambda f: f.exception() is None and done())
+            futures.append(f)
+        self._pending.append(futures)
+
+    def wait(self, keep: int = 0) -> None:
+        """Wait until at most ``keep`` submitted batches are still being written."""
+        while len(self._pending) > keep:
+            for f in self._pending.pop(0):
+                self.seconds += f.result()
+
+
 def _check_batch_memory(part: list[Path], size: int) -> None:
     """Refuse a batch that will not fit, unless one of its drops alone does not fit (that
     drop is then reported as failed by `process_campaign` and the others go on)."""
@@ -429,7 +537,12 @@ def campaign_command(args) -> int:
     ``drop.toml``), then ``campaign.csv``, ``campaign_spread.csv``, ``campaign_errors.png`` and
     ``campaign.html``. Everything is built in a staging folder inside OUT and moved into place
     at the end, all at once (`OutputSet`): an interrupted run leaves OUT as it was, and of two
-    runs on one OUT the last to finish wins whole."""
+    runs on one OUT the last to finish wins whole.
+
+    ``--outputs full`` (default) writes each drop's outputs of ``pdpas process``;
+    ``--outputs minimal`` the contract's files only (`write_minimal_outputs`). A batch's
+    outputs are written by worker processes while the next batch computes
+    (`output_workers`)."""
     import pandas as pd
 
 
@@ -443,7 +556,15 @@ def campaign_command(args) -> int:
     unit = as_unit(getattr(args, "calibration", None))  # a bad unit file fails before any drop
     methods = ("best", "fit") if getattr(args, "fit", False) else ("best",)
     fit_tables = []
-    with OutputSet(out, "campaign", say=_stderr) as outs:
+    outputs = getattr(args, "outputs", "full") or "full"
+    if outputs not in OUTPUTS:
+        raise ValueError(f"--outputs must be one of {', '.join(OUTPUTS)}, not {outputs!r}")
+    crs = getattr(args, "crs", None)
+    n_batches = -(-len(folders) // size) if folders else 0
+    with (
+        OutputSet(out, "campaign", say=_stderr) as outs,
+        _OutputWriter(output_workers(n_batches, len(folders)), outputs, crs) as writer,
+    ):
         for i in range(0, len(folders), size):
             part = folders[i : i + size]
             if len(folders) > size:
@@ -455,13 +576,14 @@ def campaign_command(args) -> int:
             )
             bar = _Progress(len(result.results), "drop outputs written", _stderr)
             t1 = time.perf_counter()
-            for name, res in result.results.items():
-                staged = outs.path(name)
-                write_outputs(res, staged, "best", StepLog(None), getattr(args, "crs", None))
-                retarget_report(staged, out / name)
-                bar()
+            # The finished drops are written while the next batch computes (worker
+            # processes); at most one batch waits, so memory stays that of two batches.
+            writer.wait(keep=0)
+            writer.submit(
+                [(res, outs.path(name), out / name) for name, res in result.results.items()],
+                bar,
+            )
             result.timings["write per-drop outputs"] = time.perf_counter() - t1
-            _step_line(print, "write per-drop outputs", result.timings["write per-drop outputs"])
             table = campaign_table(result)
             table.insert(1, "drop_name", [names.original.get(n, "") for n in table["name"]])
             tables.append(table)
@@ -472,6 +594,16 @@ def campaign_command(args) -> int:
                 timings[k] = timings.get(k, 0.0) + v
             n_ok += len(result.results)
             del result
+        t1 = time.perf_counter()
+        writer.wait(keep=0)
+        timings["write per-drop outputs"] = (
+            timings.get("write per-drop outputs", 0.0) + time.perf_counter() - t1
+        )
+        _step_line(print, "write per-drop outputs", timings["write per-drop outputs"])
+        if writer.workers:
+            timings["per-drop outputs in worker processes"] = writer.seconds
+            _step_line(print, f"per-drop outputs, {writer.workers} worker process(es)",
+                       writer.seconds)  # fmt: skip
         table = pd.concat(tables, ignore_index=True)
         spread = spread_table(table)
         summary = CampaignResult({}, failures, timings)
