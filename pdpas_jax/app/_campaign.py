@@ -417,7 +417,7 @@ def write_minimal_outputs(
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     frame, summary, _, _ = write_range_outputs(
-        out_dir, result, primary, summary, crs, figures=False
+        out_dir, result, primary, summary, crs, plan_figure=False
     )
     return write_solution(out_dir, frame, summary, epoch=0.0)
 

@@ -138,7 +138,7 @@ def write_range_outputs(
     summary: dict,
     crs: str | int | CRS | None = None,
     *,
-    figures: bool = True,
+    plan_figure: bool = True,
 ) -> RangeOutputs:
     """Projected coordinates, ``track.kml`` and the plan-view figure of one run.
 
@@ -149,7 +149,7 @@ def write_range_outputs(
         summary: the summary about to be written; a copy is returned with
             ``summary["impact"]["easting_m"/"northing_m"/"crs"]`` and ``summary["crs"]``.
         crs: ``--crs`` (``"EPSG:NNNN"``), or None for the UTM zone of the origin.
-        figures: draw the plan view (False: ``campaign --outputs minimal``).
+        plan_figure: draw the plan view (False: ``campaign --outputs minimal``).
 
     Returns:
         `RangeOutputs`.
@@ -182,7 +182,7 @@ def write_range_outputs(
         target=target,
     )
     figures: list[Path] = []
-    if figures and drop.settings.kind == "drop":
+    if plan_figure and drop.settings.kind == "drop":
         o = drop.settings.origin
         fig = descent_plan_figure(
             out_dir / "descent_plan.png", rel, events, impact, target, (o.lat_deg, o.lon_deg, o.h_m)
