@@ -170,10 +170,21 @@ class _Context:
         return df["t"].to_numpy(dtype=np.float64) - self.t0
 
 
+def _vline(ax, x: float, **kw: Any):
+    """``ax.axvline(x, **kw)`` as Matplotlib draws it, a line across the axes' height, without
+    the call's look at the view limits: that look autoscales every panel sharing x again, on
+    each of a figure's ~20 event lines. Every figure sets its x limits afterwards, so the
+    limits (and the pixels) are the same."""
+    from matplotlib.lines import Line2D
+
+    trans = ax.get_xaxis_transform(which="grid")
+    return ax.add_line(Line2D([x, x], [0.0, 1.0], transform=trans, **kw))
+
+
 def _decorate(ax, ctx: _Context, ylabel: str, shade: bool = False) -> None:
     for k, x in ctx.events.items():
         label, colour, style = _EVENTS[k]
-        ax.axvline(x, color=colour, ls=style, lw=1.0, label=label)
+        _vline(ax, x, color=colour, ls=style, lw=1.0, label=label)
     if shade:
         for i, (a, b) in enumerate(ctx.outages):
             ax.axvspan(a, b, color="0.85", alpha=0.6, lw=0, label="no GPS" if i == 0 else None)
