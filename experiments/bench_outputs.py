@@ -42,8 +42,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import target, write_results  # noqa: E402
 
 import pdpas_jax as pj  # noqa: E402
-from pdpas_jax.app import StepLog, process_drop, write_outputs  # noqa: E402
-from pdpas_jax.app._campaign import write_minimal_outputs  # noqa: E402
+from pdpas_jax.app import (  # noqa: E402
+    StepLog,
+    process_drop,
+    write_minimal_outputs,
+    write_outputs,
+)
 
 REPEATS = 3
 TARGET_S = 1.0

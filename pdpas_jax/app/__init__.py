@@ -20,6 +20,7 @@ _NAMES: dict[str, tuple[str, str]] = {
     "CampaignResult": ("_campaign", "CampaignResult"),
     "process_campaign": ("_campaign", "process_campaign"),
     "request_cpu_devices": ("_campaign", "request_cpu_devices"),
+    "write_minimal_outputs": ("_campaign", "write_minimal_outputs"),
     "main": ("_cli", "main"),
     "Target": ("_coords", "Target"),
     "add_projected_columns": ("_coords", "add_projected_columns"),
