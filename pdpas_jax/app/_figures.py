@@ -38,6 +38,7 @@ from ._plotting import (
     save_figure,
     shared_pool,
 )
+from ._records import FIX_BUCKET
 
 __all__ = ["CAPTIONS", "write_figures", "descent_plan_figure"]
 
@@ -74,6 +75,16 @@ CAPTIONS: dict[str, str] = {
 _TITLE_Y = 1.0
 
 _geodetic_to_ned = jax.jit(geodetic_to_ned)  # one program, not ~20 eager operations per run
+
+
+def _fixes_ned(lat_rad: np.ndarray, lon_rad: np.ndarray, h_m: np.ndarray, origin) -> np.ndarray:
+    """(N, 3) tangent-plane NED of the fixes, m: `geodetic_to_ned` compiled once per
+    `FIX_BUCKET` of fixes (the inputs padded with their last fix), not once per fix count
+    (each count was a new compilation, ~0.15 s CPU, in every campaign drop)."""
+    n = lat_rad.size
+    size = max(FIX_BUCKET, -(-n // FIX_BUCKET) * FIX_BUCKET)
+    pad = [np.pad(x, (0, size - n), mode="edge") for x in (lat_rad, lon_rad, h_m)]
+    return np.asarray(_geodetic_to_ned(*pad, origin))[:n]
 
 
 def _colour(method: str, i: int) -> str:
@@ -142,13 +153,11 @@ class _Context:
             return None
         gps = drop.gps.copy()
         o = drop.settings.origin
-        r = np.asarray(
-            _geodetic_to_ned(
-                np.deg2rad(gps["lat_deg"].to_numpy(dtype=np.float64)),
-                np.deg2rad(gps["lon_deg"].to_numpy(dtype=np.float64)),
-                gps["h_m"].to_numpy(dtype=np.float64),
-                (math.radians(o.lat_deg), math.radians(o.lon_deg), o.h_m),
-            )
+        r = _fixes_ned(
+            np.deg2rad(gps["lat_deg"].to_numpy(dtype=np.float64)),
+            np.deg2rad(gps["lon_deg"].to_numpy(dtype=np.float64)),
+            gps["h_m"].to_numpy(dtype=np.float64),
+            (math.radians(o.lat_deg), math.radians(o.lon_deg), o.h_m),
         )
         gps["n"], gps["e"], gps["d"] = r.T
         return gps
