@@ -180,14 +180,15 @@ class _Context:
 
 
 def _vline(ax, x: float, **kw: Any):
-    """``ax.axvline(x, **kw)`` as Matplotlib draws it, a line across the axes' height, without
-    the call's look at the view limits: that look autoscales every panel sharing x again, on
-    each of a figure's ~20 event lines. Every figure sets its x limits afterwards, so the
-    limits (and the pixels) are the same."""
+    """``ax.axvline(x, **kw)`` as Matplotlib draws it, a line across the axes' height, added
+    as a plain artist: neither axvline's look at the view limits (which autoscales every panel
+    sharing x again, on each of a figure's ~20 event lines) nor `add_line`'s update of the
+    data limits (x only, for a line in axes-height coordinates). Every figure sets its x
+    limits afterwards, so the limits (and the pixels) are the same."""
     from matplotlib.lines import Line2D
 
     trans = ax.get_xaxis_transform(which="grid")
-    return ax.add_line(Line2D([x, x], [0.0, 1.0], transform=trans, **kw))
+    return ax.add_artist(Line2D([x, x], [0.0, 1.0], transform=trans, **kw))
 
 
 def _decorate(ax, ctx: _Context, ylabel: str, shade: bool = False) -> None:
