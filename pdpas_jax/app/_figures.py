@@ -191,13 +191,22 @@ def _vline(ax, x: float, **kw: Any):
     return ax.add_artist(Line2D([x, x], [0.0, 1.0], transform=trans, **kw))
 
 
+def _vspan(ax, a: float, b: float, **kw: Any):
+    """``ax.axvspan(a, b, **kw)`` as Matplotlib draws it, added as a plain artist like
+    `_vline` (axvspan keeps the y data limits as they were and x is set by every figure)."""
+    from matplotlib.patches import Rectangle
+
+    rect = Rectangle((a, 0.0), b - a, 1.0, transform=ax.get_xaxis_transform(which="grid"), **kw)
+    return ax.add_artist(rect)
+
+
 def _decorate(ax, ctx: _Context, ylabel: str, shade: bool = False) -> None:
     for k, x in ctx.events.items():
         label, colour, style = _EVENTS[k]
         _vline(ax, x, color=colour, ls=style, lw=1.0, label=label)
     if shade:
         for i, (a, b) in enumerate(ctx.outages):
-            ax.axvspan(a, b, color="0.85", alpha=0.6, lw=0, label="no GPS" if i == 0 else None)
+            _vspan(ax, a, b, color="0.85", alpha=0.6, lw=0, label="no GPS" if i == 0 else None)
     ax.set_ylabel(ylabel)
     ax.grid(True, alpha=0.4)
 
