@@ -29,14 +29,16 @@ from ._html import finite as _finite
 from ._plotting import EVENT_STYLES as _EVENTS
 from ._plotting import (
     MAX_POINTS,
-    FigurePool,
+    canvas_figure,
     few_ticks,
     figure_legend,
     grid_box,
     minmax_indices,
     plot_line,
     save_figure,
+    shared_pool,
 )
+from ._records import FIX_BUCKET
 
 __all__ = ["CAPTIONS", "write_figures", "descent_plan_figure"]
 
@@ -67,7 +69,22 @@ CAPTIONS: dict[str, str] = {
 }
 
 
+#: Axes titles at the top of the axes (a stated ``y`` turns off Matplotlib's automatic title
+#: placement, which measures every tick label of the axes again at each draw to find the top;
+#: no figure here has x tick labels on top, so the title sits where it would anyway).
+_TITLE_Y = 1.0
+
 _geodetic_to_ned = jax.jit(geodetic_to_ned)  # one program, not ~20 eager operations per run
+
+
+def _fixes_ned(lat_rad: np.ndarray, lon_rad: np.ndarray, h_m: np.ndarray, origin) -> np.ndarray:
+    """(N, 3) tangent-plane NED of the fixes, m: `geodetic_to_ned` compiled once per
+    `FIX_BUCKET` of fixes (the inputs padded with their last fix), not once per fix count
+    (each count was a new compilation, ~0.15 s CPU, in every campaign drop)."""
+    n = lat_rad.size
+    size = max(FIX_BUCKET, -(-n // FIX_BUCKET) * FIX_BUCKET)
+    pad = [np.pad(x, (0, size - n), mode="edge") for x in (lat_rad, lon_rad, h_m)]
+    return np.asarray(_geodetic_to_ned(*pad, origin))[:n]
 
 
 def _colour(method: str, i: int) -> str:
@@ -98,10 +115,11 @@ def _break_wraps(y: np.ndarray) -> np.ndarray:
 
 class _Context:
     """What every figure needs: the time origin, events, outage spans, the references and the
-    figures of each layout (`FigurePool`: the figures of one layout are drawn on one `Figure`)."""
+    figures of each layout (the process's `FigurePool`: the figures of one layout are drawn on
+    one `Figure`)."""
 
     def __init__(self, solutions, drop, events):
-        self.figures = FigurePool()
+        self.figures = shared_pool()
         fm = events.get("first_motion")
         if fm is None and drop is not None:
             fm = drop.settings.first_motion
@@ -135,13 +153,11 @@ class _Context:
             return None
         gps = drop.gps.copy()
         o = drop.settings.origin
-        r = np.asarray(
-            _geodetic_to_ned(
-                np.deg2rad(gps["lat_deg"].to_numpy(dtype=np.float64)),
-                np.deg2rad(gps["lon_deg"].to_numpy(dtype=np.float64)),
-                gps["h_m"].to_numpy(dtype=np.float64),
-                (math.radians(o.lat_deg), math.radians(o.lon_deg), o.h_m),
-            )
+        r = _fixes_ned(
+            np.deg2rad(gps["lat_deg"].to_numpy(dtype=np.float64)),
+            np.deg2rad(gps["lon_deg"].to_numpy(dtype=np.float64)),
+            gps["h_m"].to_numpy(dtype=np.float64),
+            (math.radians(o.lat_deg), math.radians(o.lon_deg), o.h_m),
         )
         gps["n"], gps["e"], gps["d"] = r.T
         return gps
@@ -163,13 +179,34 @@ class _Context:
         return df["t"].to_numpy(dtype=np.float64) - self.t0
 
 
+def _vline(ax, x: float, **kw: Any):
+    """``ax.axvline(x, **kw)`` as Matplotlib draws it, a line across the axes' height, added
+    as a plain artist: neither axvline's look at the view limits (which autoscales every panel
+    sharing x again, on each of a figure's ~20 event lines) nor `add_line`'s update of the
+    data limits (x only, for a line in axes-height coordinates). Every figure sets its x
+    limits afterwards, so the limits (and the pixels) are the same."""
+    from matplotlib.lines import Line2D
+
+    trans = ax.get_xaxis_transform(which="grid")
+    return ax.add_artist(Line2D([x, x], [0.0, 1.0], transform=trans, **kw))
+
+
+def _vspan(ax, a: float, b: float, **kw: Any):
+    """``ax.axvspan(a, b, **kw)`` as Matplotlib draws it, added as a plain artist like
+    `_vline` (axvspan keeps the y data limits as they were and x is set by every figure)."""
+    from matplotlib.patches import Rectangle
+
+    rect = Rectangle((a, 0.0), b - a, 1.0, transform=ax.get_xaxis_transform(which="grid"), **kw)
+    return ax.add_artist(rect)
+
+
 def _decorate(ax, ctx: _Context, ylabel: str, shade: bool = False) -> None:
     for k, x in ctx.events.items():
         label, colour, style = _EVENTS[k]
-        ax.axvline(x, color=colour, ls=style, lw=1.0, label=label)
+        _vline(ax, x, color=colour, ls=style, lw=1.0, label=label)
     if shade:
         for i, (a, b) in enumerate(ctx.outages):
-            ax.axvspan(a, b, color="0.85", alpha=0.6, lw=0, label="no GPS" if i == 0 else None)
+            _vspan(ax, a, b, color="0.85", alpha=0.6, lw=0, label="no GPS" if i == 0 else None)
     ax.set_ylabel(ylabel)
     ax.grid(True, alpha=0.4)
 
@@ -230,17 +267,22 @@ def _velocity_figure(ctx, solutions, a, b, title, path) -> Path:
     return _finish(fig, axes, title, path)
 
 
-def _position_figure(ctx, solutions, path) -> Path:
+def _position_layout():
+    """Three time panels sharing x beside a map panel."""
     size = (13.0, 8.5)
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=size)
+    fig = canvas_figure(size)
     gs = fig.add_gridspec(3, 2, width_ratios=(1.5, 1.0), **grid_box(size, wspace=0.2))
     axes = [fig.add_subplot(gs[0, 0])]
     axes += [fig.add_subplot(gs[i, 0], sharex=axes[0]) for i in (1, 2)]
     ax_map = fig.add_subplot(gs[:, 1])
     for ax in (*axes, ax_map):
         few_ticks(ax)
+    return fig, (tuple(axes), ax_map)
+
+
+def _position_figure(ctx, solutions, path) -> Path:
+    fig, (axes, ax_map) = ctx.figures.layout(("position",), _position_layout)
+    axes = list(axes)
     sources = [
         (n, df, dict(color=_colour(n, i), lw=1.2)) for i, (n, df) in enumerate(solutions.items())
     ]
@@ -275,7 +317,7 @@ def _position_figure(ctx, solutions, path) -> Path:
                 ax_map.annotate(label, en, textcoords="offset points", xytext=(5, 5), fontsize=8)
     ax_map.set_xlabel("east, m")
     ax_map.set_ylabel("north, m")
-    ax_map.set_title("map view (origin: DZ point)", fontsize=10)
+    ax_map.set_title("map view (origin: DZ point)", fontsize=10, y=_TITLE_Y)
     ax_map.set_aspect("equal", adjustable="datalim")
     ax_map.grid(True, alpha=0.4)
     return _finish(fig, axes + [ax_map], "Position in the local tangent plane", path)
@@ -372,7 +414,7 @@ def _uncertainty_figure(ctx, name, df, error, path) -> Path | None:
         if ws is not None and q in ws.columns:
             plot_line(ax, ctx.since(ws), ws[q], color="k", lw=0.9, label="error")
         _decorate(ax, ctx, f"{label}, {unit}", shade=True)
-        ax.set_title(label, fontsize=9)
+        ax.set_title(label, fontsize=9, y=_TITLE_Y)
     axes[0, 0].set_xlim(ctx.t_start - ctx.t0, ctx.t_end - ctx.t0)
     return _finish(fig, axes, f"'{name}': errors inside the reported uncertainty", path)
 
@@ -402,6 +444,11 @@ def write_figures(
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    with shared_pool().lock:
+        return _draw_figures(out, solutions, drop, events, errors)
+
+
+def _draw_figures(out: Path, solutions, drop, events, errors) -> list[Path]:
     solutions = {k: v for k, v in solutions.items() if v is not None and len(v)}
     ctx = _Context(solutions, drop, dict(events))
     errors = {k: v for k, v in (errors or {}).items() if v}
@@ -486,13 +533,23 @@ def descent_plan_figure(
     w = _window(traj, a, b)
     if w is None or len(w) < 2:
         return None
-    size = (8.5, 8.5)
-    from matplotlib.figure import Figure
+    pool = shared_pool()
+    with pool.lock:
+        fig, ax = pool.layout(("descent_plan",), _plan_layout)
+        return _plan(fig, ax, path, w, t, traj, events, impact, target, origin)
 
-    fig = Figure(figsize=size)
+
+def _plan_layout():
+    size = (8.5, 8.5)
+    fig = canvas_figure(size)
     ax = fig.add_subplot(1, 1, 1)
     fig.subplots_adjust(**{k: v for k, v in grid_box(size).items() if "space" not in k})
     few_ticks(ax)
+    return fig, ax
+
+
+def _plan(fig, ax, path, w, t, traj, events, impact, target, origin) -> Path:
+    """Draw the plan view of window ``w`` of ``traj`` on the pooled ``fig`` / ``ax``."""
     n, e = (w[c].to_numpy(dtype=np.float64) for c in ("n", "e"))
     i = np.union1d(minmax_indices(n, MAX_POINTS // 2), minmax_indices(e, MAX_POINTS // 2))
     ax.plot(e[i], n[i], color="tab:red", lw=1.4, label="ground track (solution)")
@@ -526,6 +583,7 @@ def descent_plan_figure(
                 f"miss {impact['miss_distance_m']:.1f} m at {impact['miss_bearing_deg']:.0f} deg "
                 "from the target",
                 fontsize=10,
+                y=_TITLE_Y,
             )
     ax.set_xlabel("east, m")
     ax.set_ylabel("north, m")
