@@ -3,7 +3,9 @@ parallel-in-time default (b), forward and value_and_grad of a velocity loss, for
 1e6 samples at 200 Hz, single trajectories and vmapped batches of 64; and, on one 10-minute
 200 Hz record, both against a scalar numba loop of the same algorithm
 (``_numba_strapdown.py``, checked equal to ``pj.mechanize``), with the first call of a fresh
-process with no compilation cache.
+process with no compilation cache; and the floor of any blocked scheme built on the per-sample
+step: one exact pass vectorised over blocks of 120 steps, started from the numba loop's own
+block start states (``exact_pass_over_blocks``).
 
 Run: ``python experiments/bench_mechanization.py`` (``--quick`` for a smoke run of the sweep,
 ``--targets-only`` for the 10-minute comparison alone; numba comes with the ``bench`` extra).
@@ -82,6 +84,21 @@ def make_functions(method: str):
     return single, batch
 
 
+def lower_compile_cpu(fn, *args) -> dict:
+    """CPU seconds (all threads) to trace and lower ``fn`` and to compile it with XLA, and the
+    number of fused kernels of the compiled program (its size, which sets the compile time)."""
+    c0 = time.process_time()
+    lowered = fn.lower(*args)
+    c1 = time.process_time()
+    compiled = lowered.compile()
+    c2 = time.process_time()
+    return dict(
+        trace_lower_cpu_s=c1 - c0,
+        compile_cpu_s=c2 - c1,
+        fusions=compiled.as_text().count("fusion("),
+    )
+
+
 def compiled_bytes(fn, *args) -> int:
     """Peak buffer estimate from XLA's memory analysis: arguments + outputs + temporaries."""
     try:
@@ -152,6 +169,113 @@ def numba_reference(s0: pj.NavState, imu: pj.Imu, repeats: int):
     args += [float(s0.lat_rad), float(s0.lon_rad), float(s0.h_m)]
     out = strapdown_numba(*args)  # compiles
     return out, median_wall_cpu(lambda: strapdown_numba(*args), repeats)
+
+
+_K = pj.WGS84_B * pj.GAMMA_POLE / (pj.WGS84_A * pj.GAMMA_EQUATOR) - 1.0
+_M = pj.OMEGA_IE**2 * pj.WGS84_A**2 * pj.WGS84_B / pj.WGS84_GM
+
+
+def _exact_step(state, inputs):
+    """The step of ``_numba_strapdown`` on arrays of components (one entry per block)."""
+    qw, qx, qy, qz, vn, ve, vd, la, lo, hh = state
+    dt, (bw, bx, by, bz), (dbx, dby, dbz) = inputs
+    s, c = jnp.sin(la), jnp.cos(la)
+    w2 = 1.0 - pj.WGS84_E2 * s * s
+    inv_w = jax.lax.rsqrt(w2)
+    r_n = pj.WGS84_A * inv_w
+    r_m = r_n * (1.0 - pj.WGS84_E2) / w2
+    ha = hh / pj.WGS84_A
+    g = pj.GAMMA_EQUATOR * (1.0 + _K * s * s) * inv_w
+    g = g * (1.0 - 2.0 * (1.0 + pj.WGS84_F + _M - 2.0 * pj.WGS84_F * s * s) * ha + 3.0 * ha * ha)
+    iex, iez = pj.OMEGA_IE * c, -pj.OMEGA_IE * s
+    inv_rn = 1.0 / (r_n + hh)
+    enx, eny, enz = ve * inv_rn, -vn / (r_m + hh), -ve * s / c * inv_rn
+    cx, cy, cz = 2.0 * iex + enx, eny, 2.0 * iez + enz
+    zx, zy, zz = (iex + enx) * dt, eny * dt, (iez + enz) * dt
+    # C(q) db with t = 2 u x db: db + w t + u x t
+    tx, ty, tz = (
+        2.0 * (qy * dbz - qz * dby),
+        2.0 * (qz * dbx - qx * dbz),
+        2.0 * (qx * dby - qy * dbx),
+    )
+    fx = dbx + qw * tx + qy * tz - qz * ty
+    fy = dby + qw * ty + qz * tx - qx * tz
+    fz = dbz + qw * tz + qx * ty - qy * tx
+    fx, fy, fz = (
+        fx - 0.5 * (zy * fz - zz * fy),
+        fy - 0.5 * (zz * fx - zx * fz),
+        fz - 0.5 * (zx * fy - zy * fx),
+    )
+    nvn = vn + fx - (cy * vd - cz * ve) * dt
+    nve = ve + fy - (cz * vn - cx * vd) * dt
+    nvd = vd + fz + (g - (cx * ve - cy * vn)) * dt
+    # q exp(phi), then exp(-zeta) (series: |zeta| < 1e-5 rad) on the left, normalised
+    tw, tx, ty, tz = (
+        qw * bw - qx * bx - qy * by - qz * bz,
+        qw * bx + qx * bw + qy * bz - qz * by,
+        qw * by - qx * bz + qy * bw + qz * bx,
+        qw * bz + qx * by - qy * bx + qz * bw,
+    )
+    t2 = zx * zx + zy * zy + zz * zz
+    nw = 1.0 + t2 * (-1.0 / 8.0 + t2 * (1.0 / 384.0))
+    k = -(0.5 + t2 * (-1.0 / 48.0 + t2 * (1.0 / 3840.0)))
+    nx, ny, nz = k * zx, k * zy, k * zz
+    qw, qx, qy, qz = (
+        nw * tw - nx * tx - ny * ty - nz * tz,
+        nw * tx + nx * tw + ny * tz - nz * ty,
+        nw * ty - nx * tz + ny * tw + nz * tx,
+        nw * tz + nx * ty - ny * tx + nz * tw,
+    )
+    inv = jax.lax.rsqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+    mn, me, md = 0.5 * (vn + nvn) * dt, 0.5 * (ve + nve) * dt, 0.5 * (vd + nvd) * dt
+    out = (qw * inv, qx * inv, qy * inv, qz * inv, nvn, nve, nvd)
+    out += (la + mn / (r_m + hh), lo + me / ((r_n + hh) * c), hh - md)
+    return out, out
+
+
+@partial(jax.jit, static_argnames="block")
+def exact_pass_over_blocks(imu: pj.Imu, starts, block: int):
+    """One pass of the exact step for all blocks of ``block`` steps at once (``lax.scan``
+    over the steps of a block, vectorised over the blocks), from given block start states.
+
+    The floor of any blocked scheme built on the per-sample step (Picard, Parareal, shooting):
+    even with the block starts known, it costs this one pass. ``starts`` holds the ten state
+    components at each block's first sample, ``(n_blocks,)`` each. Coning and sculling as in
+    the mechanization; the body increment's exponential by its series where every increment
+    is below 1e-2 rad (checked by the caller's agreement with the numba loop).
+    """
+    a, u = imu.dtheta_b[1:], imu.dv_b[1:]
+    a_prev = jnp.concatenate([a[:1], a[:-1]])
+    u_prev = jnp.concatenate([u[:1], u[:-1]])
+    phi = a + jnp.cross(a_prev, a) / 12.0
+    dv = u + 0.5 * jnp.cross(a, u) + (jnp.cross(a_prev, u) + jnp.cross(u_prev, a)) / 12.0
+    n_blocks = phi.shape[0] // block
+    lay = lambda x: x[: n_blocks * block].reshape(n_blocks, block).T  # noqa: E731 (steps, blocks)
+    p = tuple(lay(phi[:, i]) for i in range(3))
+    t2 = p[0] ** 2 + p[1] ** 2 + p[2] ** 2
+    k = 0.5 + t2 * (-1.0 / 48.0 + t2 * (1.0 / 3840.0 + t2 * (-1.0 / 645120.0)))
+    b = (1.0 + t2 * (-1.0 / 8.0 + t2 * (1.0 / 384.0 + t2 * (-1.0 / 46080.0))), *(k * c for c in p))
+    xs = (lay(jnp.diff(imu.t)), b, tuple(lay(dv[:, i]) for i in range(3)))
+    _, out = jax.lax.scan(_exact_step, tuple(starts), xs)
+    return out  # ten components, (block, n_blocks) each: the states after each step
+
+
+def exact_pass_floor(imu: pj.Imu, ref, repeats: int, block: int = 120) -> dict:
+    """Median wall and CPU seconds of :func:`exact_pass_over_blocks` started from the numba
+    loop's own block start states, and its largest difference from that loop (relative to the
+    size of each field)."""
+    q, v, lat, lon, h = (np.asarray(x) for x in ref)
+    first = np.arange(0, len(lat) - 1 - block + 1, block)
+    starts = [jnp.asarray(c) for c in (*q[first].T, *v[first].T, lat[first], lon[first], h[first])]
+    out = exact_pass_over_blocks(imu, starts, block)
+    m = len(first) * block
+    got = [np.asarray(c).T.reshape(-1) for c in out]
+    want = [*q[1 : m + 1].T, *v[1 : m + 1].T, lat[1 : m + 1], lon[1 : m + 1], h[1 : m + 1]]
+    rel = max(
+        float(np.max(np.abs(g - w)) / np.max(np.abs(w))) for g, w in zip(got, want, strict=True)
+    )
+    wall, cpu = median_wall_cpu(lambda: exact_pass_over_blocks(imu, starts, block), repeats)
+    return dict(block=block, seconds=wall, cpu_seconds=cpu, max_relative_difference=rel)
 
 
 def max_relative(a: pj.NavState, ref) -> dict:
@@ -242,12 +366,18 @@ def main() -> None:
     load_start = os.getloadavg()
     seq, _ = make_functions("sequential")
     par, _ = make_functions("parallel")
+    compile_cpu = {
+        "parallel forward": lower_compile_cpu(par["forward"], s0, imu),
+        "parallel value_and_grad": lower_compile_cpu(par["value_and_grad"], zero, s0, imu),
+        "sequential forward": lower_compile_cpu(seq["forward"], s0, imu),
+    }
+    print("trace/lower and compile, CPU seconds:", json.dumps(compile_cpu, indent=1))
     t_seq, c_seq = median_wall_cpu(lambda: seq["forward"](s0, imu), repeats)
     t_par, c_par = median_wall_cpu(lambda: par["forward"](s0, imu), repeats)
     t_grad, c_grad = median_wall_cpu(lambda: par["value_and_grad"](zero, s0, imu), repeats)
     t_seq_grad, c_seq_grad = median_wall_cpu(lambda: seq["value_and_grad"](zero, s0, imu), repeats)
     ref = numba_reference(s0, imu, repeats)
-    agreement = {}
+    agreement, floor = {}, None
     if ref is not None:
         ref_traj, (t_numba, c_numba) = ref
         agreement = {
@@ -255,12 +385,20 @@ def main() -> None:
             for m in ("sequential", "parallel")
         }
         print("max relative difference from the numba loop:", json.dumps(agreement, indent=1))
+        floor = exact_pass_floor(imu, ref_traj, repeats)
+        floor["cpu_seconds_over_numba"] = floor["cpu_seconds"] / c_numba
+        print("one exact pass vectorised over blocks (floor):", json.dumps(floor, indent=1))
     for method, kind, sec, cpu in (
         ("sequential", "forward", t_seq, c_seq),
         ("parallel", "forward", t_par, c_par),
         ("sequential", "value_and_grad", t_seq_grad, c_seq_grad),
         ("parallel", "value_and_grad", t_grad, c_grad),
         *((("numba", "forward", t_numba, c_numba),) if ref is not None else ()),
+        *(
+            (("exact pass over blocks", "forward", floor["seconds"], floor["cpu_seconds"]),)
+            if ref is not None
+            else ()
+        ),
     ):
         rows.append(
             dict(
@@ -350,6 +488,8 @@ def main() -> None:
         targets,
         first_call_with_warm_cache_wall_cpu_s=first_warm,
         numba_agreement=agreement,
+        exact_pass_floor=floor,
+        compile_cpu_10min=compile_cpu,
         machine_note="shared 2-core machine (other jobs running): medians of repeats; "
         "wall and CPU seconds (all threads of this process) in the same process",
         load_average_start_end=[load_start, os.getloadavg()],
