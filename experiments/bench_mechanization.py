@@ -175,11 +175,25 @@ _K = pj.WGS84_B * pj.GAMMA_POLE / (pj.WGS84_A * pj.GAMMA_EQUATOR) - 1.0
 _M = pj.OMEGA_IE**2 * pj.WGS84_A**2 * pj.WGS84_B / pj.WGS84_GM
 
 
-def _exact_step(state, inputs):
-    """The step of ``_numba_strapdown`` on arrays of components (one entry per block)."""
+def _exact_step(anchor, state, inputs):
+    """The step of ``_numba_strapdown`` on arrays of components (one entry per block).
+
+    ``anchor``: ``None`` for ``sin``/``cos`` of the latitude at every step, as the numba loop;
+    or each block's start latitude with its sine and cosine, for angle addition with series in
+    the offset (below 1e-3 rad within a block, truncation below 1e-24): no transcendental
+    function in the loop.
+    """
     qw, qx, qy, qz, vn, ve, vd, la, lo, hh = state
     dt, (bw, bx, by, bz), (dbx, dby, dbz) = inputs
-    s, c = jnp.sin(la), jnp.cos(la)
+    if anchor is None:
+        s, c = jnp.sin(la), jnp.cos(la)
+    else:
+        d = la - anchor[0]
+        d2 = d * d
+        cos_d = 1.0 + d2 * (-1.0 / 2.0 + d2 * (1.0 / 24.0 + d2 * (-1.0 / 720.0)))
+        sin_d = d * (1.0 + d2 * (-1.0 / 6.0 + d2 * (1.0 / 120.0 + d2 * (-1.0 / 5040.0))))
+        s = anchor[1] * cos_d + anchor[2] * sin_d
+        c = anchor[2] * cos_d - anchor[1] * sin_d
     w2 = 1.0 - pj.WGS84_E2 * s * s
     inv_w = jax.lax.rsqrt(w2)
     r_n = pj.WGS84_A * inv_w
@@ -233,8 +247,8 @@ def _exact_step(state, inputs):
     return out, out
 
 
-@partial(jax.jit, static_argnames="block")
-def exact_pass_over_blocks(imu: pj.Imu, starts, block: int):
+@partial(jax.jit, static_argnames=("block", "trig"))
+def exact_pass_over_blocks(imu: pj.Imu, starts, block: int, trig: bool = True):
     """One pass of the exact step for all blocks of ``block`` steps at once (``lax.scan``
     over the steps of a block, vectorised over the blocks), from given block start states.
 
@@ -256,26 +270,28 @@ def exact_pass_over_blocks(imu: pj.Imu, starts, block: int):
     k = 0.5 + t2 * (-1.0 / 48.0 + t2 * (1.0 / 3840.0 + t2 * (-1.0 / 645120.0)))
     b = (1.0 + t2 * (-1.0 / 8.0 + t2 * (1.0 / 384.0 + t2 * (-1.0 / 46080.0))), *(k * c for c in p))
     xs = (lay(jnp.diff(imu.t)), b, tuple(lay(dv[:, i]) for i in range(3)))
-    _, out = jax.lax.scan(_exact_step, tuple(starts), xs)
+    lat0 = starts[7]
+    anchor = None if trig else (lat0, jnp.sin(lat0), jnp.cos(lat0))
+    _, out = jax.lax.scan(partial(_exact_step, anchor), tuple(starts), xs)
     return out  # ten components, (block, n_blocks) each: the states after each step
 
 
-def exact_pass_floor(imu: pj.Imu, ref, repeats: int, block: int = 120) -> dict:
+def exact_pass_floor(imu: pj.Imu, ref, repeats: int, block: int = 120, trig: bool = True) -> dict:
     """Median wall and CPU seconds of :func:`exact_pass_over_blocks` started from the numba
     loop's own block start states, and its largest difference from that loop (relative to the
     size of each field)."""
     q, v, lat, lon, h = (np.asarray(x) for x in ref)
     first = np.arange(0, len(lat) - 1 - block + 1, block)
     starts = [jnp.asarray(c) for c in (*q[first].T, *v[first].T, lat[first], lon[first], h[first])]
-    out = exact_pass_over_blocks(imu, starts, block)
+    out = exact_pass_over_blocks(imu, starts, block, trig)
     m = len(first) * block
     got = [np.asarray(c).T.reshape(-1) for c in out]
     want = [*q[1 : m + 1].T, *v[1 : m + 1].T, lat[1 : m + 1], lon[1 : m + 1], h[1 : m + 1]]
     rel = max(
         float(np.max(np.abs(g - w)) / np.max(np.abs(w))) for g, w in zip(got, want, strict=True)
     )
-    wall, cpu = median_wall_cpu(lambda: exact_pass_over_blocks(imu, starts, block), repeats)
-    return dict(block=block, seconds=wall, cpu_seconds=cpu, max_relative_difference=rel)
+    wall, cpu = median_wall_cpu(lambda: exact_pass_over_blocks(imu, starts, block, trig), repeats)
+    return dict(block=block, trig=trig, seconds=wall, cpu_seconds=cpu, max_relative_difference=rel)
 
 
 def max_relative(a: pj.NavState, ref) -> dict:
@@ -385,8 +401,9 @@ def main() -> None:
             for m in ("sequential", "parallel")
         }
         print("max relative difference from the numba loop:", json.dumps(agreement, indent=1))
-        floor = exact_pass_floor(imu, ref_traj, repeats)
-        floor["cpu_seconds_over_numba"] = floor["cpu_seconds"] / c_numba
+        floor = [exact_pass_floor(imu, ref_traj, repeats, trig=trig) for trig in (True, False)]
+        for f in floor:
+            f["cpu_seconds_over_numba"] = f["cpu_seconds"] / c_numba
         print("one exact pass vectorised over blocks (floor):", json.dumps(floor, indent=1))
     for method, kind, sec, cpu in (
         ("sequential", "forward", t_seq, c_seq),
@@ -395,9 +412,13 @@ def main() -> None:
         ("parallel", "value_and_grad", t_grad, c_grad),
         *((("numba", "forward", t_numba, c_numba),) if ref is not None else ()),
         *(
-            (("exact pass over blocks", "forward", floor["seconds"], floor["cpu_seconds"]),)
-            if ref is not None
-            else ()
+            (
+                f"exact pass over blocks{'' if f['trig'] else ', no trig'}",
+                "forward",
+                f["seconds"],
+                f["cpu_seconds"],
+            )
+            for f in (floor if ref is not None else ())
         ),
     ):
         rows.append(
