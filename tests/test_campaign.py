@@ -222,3 +222,15 @@ def test_outputs_minimal_in_a_worker_process(campaign, tmp_path):
     assert list(traj.columns[: len(frame.columns)]) == list(frame.columns)
     assert np.array_equal(traj[list(frame.columns)].to_numpy(), frame.to_numpy())
     assert {"easting_m", "northing_m"} <= set(traj.columns)
+
+
+def test_campaign_parser_takes_outputs():
+    """``pdpas campaign --outputs`` reaches ``campaign_command`` as ``args.outputs``."""
+    from pdpas_jax.app._cli import _parser
+
+    args = _parser().parse_args(["campaign", "d1", "--out", "o", "--outputs", "minimal"])
+    assert args.outputs == "minimal"
+    assert _parser().parse_args(["campaign", "d1", "--out", "o"]).outputs == "full"
+    with pytest.raises(SystemExit) as err:
+        _parser().parse_args(["campaign", "d1", "--out", "o", "--outputs", "some"])
+    assert err.value.code == 2

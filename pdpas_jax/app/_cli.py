@@ -282,6 +282,11 @@ def _parser() -> argparse.ArgumentParser:
     camp.add_argument("--calibration", default=None, metavar="UNIT.toml", help=_CAL_HELP)
     camp.add_argument("--fit", action="store_true",
                       help="also the fit method per drop (trajectory_fit.csv, campaign_fit.csv)")
+    camp.add_argument(
+        "--outputs", choices=("full", "minimal"), default="full",
+        help="per-drop outputs: full (as pdpas process) or minimal (the contract's files: "
+        "trajectory.csv/.parquet, summary.json, track.kml)",
+    )
     camp.set_defaults(func=_cmd_campaign)
 
     ref = sub.add_parser(
