@@ -96,6 +96,7 @@ from .._core.state import Imu, NavState
 from .._core.strapdown import earth_rates, step_inputs
 from .._core.strapdown_parallel import _cross, _qmul, _qnormalize, _qrotate, _quat_from_rotvec
 from .error_dynamics import (
+    ACCEL_BIAS,
     ATT,
     POS,
     VEL,
@@ -256,18 +257,26 @@ def _F_weighted(lat, h, v_n, u_sum: Array, weight: Array, noise: NoiseSpec, n: i
 
 
 def _transition(e: EpochData, noise: NoiseSpec, n: int):
-    """``(Phi, F_mean)`` of one epoch (module docstring)."""
+    """``(Phi, F_mean)`` of one epoch (module docstring). The position rows' correction
+    ``T M1_v / 2 - N_v`` is ``B_v (T acc / 2 - acc_w)``: the input-free part ``A`` of ``F``
+    cancels (its weights sum to ``T^2 / 2`` in both), so ``F`` is evaluated once."""
     M1 = _F_weighted(e.lat, e.h, e.v_n, e.acc, e.T, noise, n)
-    N = _F_weighted_tau(e, noise, n)
     Phi = jnp.eye(n) + M1 + 0.5 * M1 @ M1
-    Phi = Phi.at[POS].add(0.5 * e.T * M1[VEL] - N[VEL])
+    Phi = Phi.at[POS].add(_input_rows_v(0.5 * e.T * e.acc - e.acc_w, n))
     safe_T = jnp.where(e.T > 0, e.T, 1.0)
     return Phi, M1 / safe_T
 
 
-def _F_weighted_tau(e: EpochData, noise: NoiseSpec, n: int) -> Array:
-    # sum_k F_k dt_k tau_k: the weights dt_k tau_k sum to T^2/2 for contiguous steps.
-    return _F_weighted(e.lat, e.h, e.v_n, e.acc_w, 0.5 * e.T**2, noise, n)
+def _input_rows_v(d: Array, n: int) -> Array:
+    """The velocity rows (3, n) of the input part ``B u`` of ``F`` for an input sum ``d``
+    (``error_dynamics``' ``-[f_n x]`` and ``-C_nb`` columns, and the extra states')."""
+    rows = jnp.zeros((3, n)).at[:, ATT].set(-skew(d[0:3]))
+    rows = rows.at[:, ACCEL_BIAS].set(-d[3:12].reshape(3, 3))
+    if n > 15:
+        rows = rows.at[:, SCALE_A].set(-d[30:39].reshape(3, 3))
+    if n == 27:
+        rows = rows.at[:, MIS_A].set(d[39:48].reshape(3, 3))
+    return rows
 
 
 def _process_noise(C0: Array, p: MRParams, n: int) -> Array:
