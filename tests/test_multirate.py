@@ -55,8 +55,11 @@ def test_multirate_equals_imu_rate_filter(runs):
     ratio = np.asarray(s_mr.sigma[:n]) / np.asarray(s_ref.sigma[:n])
     dev = np.abs(ratio - 1.0)
     assert dev[:, 0:3].max() < 0.01  # position sigma
-    assert np.quantile(dev.max(axis=1), 0.999) < 0.01  # every state, all but 0.1 % of samples
-    assert dev.max() < 0.03  # measured 1.75 % (velocity sigma next to a fix in the canopy)
+    # every state, all but 0.1 % of samples: measured 0.42 % (0.92 % with linear interpolation)
+    assert np.quantile(dev.max(axis=1), 0.999) < 0.01
+    # measured 1.00 % (velocity sigma mid-epoch next to a fix in the canopy; 1.95 % with the
+    # smoothed variance interpolated linearly between epochs)
+    assert dev.max() < 0.015
     # The same fixes applied and gated.
     np.testing.assert_array_equal(
         np.asarray(f_mr.fix_updates.applied), np.asarray(f_ref.fix_updates.applied)

@@ -73,9 +73,11 @@ Smoother: the modified Bryson-Frazier recursion of ``smoother.py`` over epochs. 
 the smoothed correction is interpolated linearly in time between the epoch's start (the
 smoothed error of the filtered, corrected nominal) and its end before the update (that error
 plus the filter's correction ``dx``, relative to the same continuous nominal within the
-epoch); the smoothed covariance is interpolated between the epochs' nodes (a constant offset
-does not change a covariance). The correction varies over an epoch (20-100 ms) by the error
-rates times the epoch: under a millimetre for the position at these rates.
+epoch); the smoothed covariance between the epochs' nodes (a constant offset does not change
+a covariance): the variances by a cubic Hermite in time (Bessel slopes),
+the attitude block linearly (linear interpolation of a variance misses its curvature: 1.95 %
+of a velocity sigma mid-epoch at 20 Hz, 1.00 % cubic). The correction varies over an epoch
+(20-100 ms) by the error rates times the epoch: under a millimetre for the position at these rates.
 
 Memory: per epoch the filter keeps the accumulated sums and the fix's update inputs (about 170
 float64 for 27 states, 60 for 15), plus per-sample outputs; the smoother recomputes the epoch
@@ -93,8 +95,7 @@ from jax import Array
 from .._core.imu import SensorErrors
 from .._core.rotation import dcm_from_quat, skew
 from .._core.state import Imu, NavState
-from .._core.strapdown import earth_rates, step_inputs
-from .._core.strapdown_parallel import _cross, _qmul, _qnormalize, _qrotate, _quat_from_rotvec
+from .._core.strapdown import _step_forward, step_inputs
 from .error_dynamics import (
     ACCEL_BIAS,
     ATT,
@@ -226,17 +227,13 @@ def _n_u(n: int) -> int:
 
 
 def _inputs_u(C: Array, w_b: Array, f_b: Array, n: int) -> Array:
-    """Per-step input vector ``u`` of ``F`` (see the module docstring); ``C`` (..., 3, 3),
-    ``w_b``, ``f_b`` (..., 3), written elementwise (no batched ``dot``)."""
-    lead = C.shape[:-2]
-    flat = lambda x: x.reshape(lead + (9,))  # noqa: E731
-    w_b, f_b = w_b[..., None, :], f_b[..., None, :]
-    f_n = C[..., 0] * f_b[..., 0] + C[..., 1] * f_b[..., 1] + C[..., 2] * f_b[..., 2]
-    parts = [f_n, flat(C)]
+    """Per-step input vector ``u`` of ``F`` (see the module docstring)."""
+    f_n = C @ f_b
+    parts = [f_n, C.reshape(-1)]
     if n > 15:
-        parts += [flat(C * w_b), flat(jnp.cross(C, w_b))]
-        parts += [flat(C * f_b), flat(jnp.cross(C, f_b))]
-    return jnp.concatenate(parts, axis=-1)
+        parts += [(C * w_b).reshape(-1), jnp.cross(C, w_b).reshape(-1)]
+        parts += [(C * f_b).reshape(-1), jnp.cross(C, f_b).reshape(-1)]
+    return jnp.concatenate(parts)
 
 
 def _F_weighted(lat, h, v_n, u_sum: Array, weight: Array, noise: NoiseSpec, n: int) -> Array:
@@ -351,130 +348,45 @@ def _inject(nav: NavState, b_g, b_a, sensor, dx: Array, n: int):
 
 
 def _correct(x: Array, bias: Array, dt, M_inv: Array, scale: Array, mis: Array) -> Array:
-    """Calibrated increments (``(..., 3)``, ``dt`` of shape ``(...)``) with the constant error
-    estimates. ``M_inv @ x`` is written out by component: elementwise, it fuses with the rest
-    of an epoch's inputs instead of a batched ``dot`` per epoch."""
-    d = x - bias * jnp.asarray(dt)[..., None]
-    x0 = d[..., 0:1] * M_inv[:, 0] + d[..., 1:2] * M_inv[:, 1] + d[..., 2:3] * M_inv[:, 2]
+    x0 = M_inv @ (x - bias * dt)
     return x0 - scale * x0 - jnp.cross(mis, x0)
 
 
-def _fold(z: Array) -> Array:
-    """``sum_k z[k]`` over the leading axis, left to right (the order of a sequential scan):
-    an explicit chain of adds, so that the result does not depend on how XLA emits a
-    reduction (campaign shards must agree with a single device to rounding, 1e-12)."""
-    acc = z[0]
-    for k in range(1, z.shape[0]):
-        acc = acc + z[k]
-    return acc
-
-
-_NAV_FIELDS = 11  # t, q_nb (4), v_n (3), lat, lon, h: the packed nominal of one step
-
-
-def _mech_row(c: Array, r: Array) -> tuple[Array, Array]:
-    """One mechanization step (``strapdown._step_forward``) on a packed nominal ``c`` (11,)
-    and a packed input row ``r`` = ``[t_end, dt, phi_b (3), dv_b (3), valid]``, component by
-    component (the vector-as-tuple helpers of ``strapdown_parallel``). On a CPU the cost of a
-    scan step is its number of kernels: as scalars the whole step fuses into a few, where the
-    stacked ``(3,)`` form of ``_step_forward`` makes ~100. The same formulas: Earth terms at
-    the step's start, the specific force rotated with the half-step frame-rotation term, the
-    attitude ``exp(-zeta) q exp(phi)``, trapezoidal position."""
-    q, v = tuple(c[1:5]), tuple(c[5:8])
-    lat, lon, h = c[8], c[9], c[10]
-    dt = r[1]
-    cos_lat = jnp.cos(lat)
-    R_M, R_N, g, ie, en = earth_rates(jnp.sin(lat), cos_lat, h, v[0], v[1])
-    zeta = tuple((a + b) * dt for a, b in zip(ie, en, strict=True))
-    coriolis = tuple(2.0 * a + b for a, b in zip(ie, en, strict=True))
-    cxv = _cross(coriolis, v)
-    dv_gc = tuple((gi - ci) * dt for gi, ci in zip((0.0, 0.0, g), cxv, strict=True))
-    dv_n = _qrotate(q, tuple(r[5:8]))
-    zxd = _cross(zeta, dv_n)
-    v_new = tuple(
-        vi + (di - 0.5 * zi) + gi for vi, di, zi, gi in zip(v, dv_n, zxd, dv_gc, strict=True)
-    )
-    rot = _qmul(q, _quat_from_rotvec(tuple(r[2:5])))
-    q_new = _qnormalize(_qmul(_quat_from_rotvec(tuple(-z for z in zeta)), rot))
-    v_mean = tuple(0.5 * (a + b) for a, b in zip(v, v_new, strict=True))
-    h_new = h - v_mean[2] * dt
-    lat_new = lat + v_mean[0] * dt / (R_M + h)
-    lon_new = lon + v_mean[1] * dt / ((R_N + h) * cos_lat)
-    new = jnp.stack([r[0], *q_new, *v_new, lat_new, lon_new, h_new])
-    new = jnp.where(r[8] > 0.5, new, c)
-    return new, new
-
-
-def _pack_nav(nav: NavState) -> Array:
-    return jnp.concatenate(
-        [nav.t[None], nav.q_nb, nav.v_n, nav.lat_rad[None], nav.lon_rad[None], nav.h_m[None]]
-    )
-
-
-def _unpack_nav(x: Array) -> NavState:
-    return NavState(x[..., 0], x[..., 1:5], x[..., 5:8], x[..., 8], x[..., 9], x[..., 10])
-
-
-def _epoch_nominal(state: MRState, steps: StepData, n: int):
-    """The nominal trajectory over one epoch's ``K`` steps and the per-step inputs of ``F``.
-
-    Within an epoch the sensor-error estimates are constant (they change only at its end), so
-    everything but the mechanization step is vectorised over the epoch's steps: the calibrated
-    increments, their coning and sculling (``step_inputs``, with the previous epoch's last
-    increment ahead of the first), the attitude matrices and the sums of ``u`` (in scan
-    order, :func:`_fold`). Only :func:`_mech_row` runs step by step. Invalid (padding) steps
-    are a suffix of the record, and so of an epoch: they leave the state as it is.
-
-    Returns:
-        ``(navs, nav_end, a_last, u_last, has_prev, acc, acc_w, v_start, w_b, C_pred)``:
-        the state after each step (K,), the state at the epoch's end, the last valid
-        increments, the two sums of ``u`` and, per step, its start velocity, corrected rate
-        and end attitude matrix.
-    """
-    p, nav0, s = state.params, state.nav, state.sensor
-    t_start = jnp.concatenate([nav0.t[None], steps.t[:-1]])
-    dt = jnp.where(steps.valid, steps.t - t_start, 1.0)
-    t_end = jnp.where(steps.valid, steps.t, t_start + 1.0)
-    a = _correct(steps.dtheta_b, state.gyro_bias, dt, p.gyro_matrix_inv, s[0:3], s[6:9])
-    u = _correct(steps.dv_b, state.accel_bias, dt, p.accel_matrix_inv, s[3:6], s[9:12])
-    a0 = jnp.where(state.has_prev, state.dtheta_prev, a[0])
-    u0 = jnp.where(state.has_prev, state.dv_prev, u[0])
-    # step_inputs' first step has no predecessor: a leading dummy row makes a0 (u0) the
-    # predecessor of the epoch's first step; only its times are unused.
-    zero = jnp.zeros((1, 3))
+def _nominal_step(carry, s: StepData, p: MRParams, n: int):
+    nav, b_g, b_a, sensor, a_prev, u_prev, has_prev, t0, acc, acc_w = carry
+    dt = jnp.where(s.valid, s.t - nav.t, 1.0)
+    t_end = jnp.where(s.valid, s.t, nav.t + 1.0)
+    a = _correct(s.dtheta_b, b_g, dt, p.gyro_matrix_inv, sensor[0:3], sensor[6:9])
+    u = _correct(s.dv_b, b_a, dt, p.accel_matrix_inv, sensor[3:6], sensor[9:12])
+    a_p = jnp.where(has_prev, a_prev, a)
+    u_p = jnp.where(has_prev, u_prev, u)
+    zero3 = jnp.zeros(3)
     window = Imu(
-        jnp.zeros(a.shape[0] + 2),
-        jnp.concatenate([zero, a0[None], a]),
-        jnp.concatenate([zero, u0[None], u]),
+        jnp.stack([nav.t - dt, nav.t, t_end]),
+        jnp.stack([zero3, a_p, a]),
+        jnp.stack([zero3, u_p, u]),
     )
-    inp = step_inputs(window)
-    rows = jnp.concatenate(
-        [
-            t_end[:, None],
-            dt[:, None],
-            inp.phi_b[1:],
-            inp.dv_b[1:],
-            steps.valid[:, None].astype(dt.dtype),
-        ],
-        axis=1,
+    inp = jax.tree.map(lambda x: x[1], step_inputs(window))
+    pred = _step_forward(nav, inp)
+    C = dcm_from_quat(nav.q_nb)
+    dt_eff = jnp.where(s.valid, dt, 0.0)
+    tau = nav.t + 0.5 * dt - t0
+    z = _inputs_u(C, a / dt, u / dt, n) * dt_eff
+    new_nav = jax.tree.map(lambda x, y: jnp.where(s.valid, x, y), pred, nav)
+    new = (
+        new_nav,
+        b_g,
+        b_a,
+        sensor,
+        jnp.where(s.valid, a, a_prev),
+        jnp.where(s.valid, u, u_prev),
+        has_prev | s.valid,
+        t0,
+        acc + z,
+        acc_w + z * tau,
     )
-    end, packed = jax.lax.scan(_mech_row, _pack_nav(nav0), rows)
-    navs, nav_end = _unpack_nav(packed), _unpack_nav(end)
-    q_start = jnp.concatenate([nav0.q_nb[None], navs.q_nb[:-1]])
-    v_start = jnp.concatenate([nav0.v_n[None], navs.v_n[:-1]])
-    w_b, f_b = a / dt[:, None], u / dt[:, None]
-    dt_eff = jnp.where(steps.valid, dt, 0.0)
-    z = _inputs_u(dcm_from_quat(q_start), w_b, f_b, n) * dt_eff[:, None]
-    tau = t_start + 0.5 * dt - nav0.t
-    acc, acc_w = _fold(z), _fold(z * tau[:, None])
-    # The last valid step's increments (valid steps are a prefix of the epoch).
-    any_valid = jnp.any(steps.valid)
-    last = jnp.maximum(jnp.sum(steps.valid) - 1, 0)
-    a_last = jnp.where(any_valid, a[last], state.dtheta_prev)
-    u_last = jnp.where(any_valid, u[last], state.dv_prev)
-    has_prev = state.has_prev | any_valid
-    C_pred = dcm_from_quat(navs.q_nb)
-    return navs, nav_end, a_last, u_last, has_prev, acc, acc_w, v_start, w_b, C_pred
+    out = (new_nav, nav.v_n, C, a / dt, dcm_from_quat(pred.q_nb))
+    return new, out
 
 
 def _fix_measurement(s: StepData, pred: NavState, v_start, C_pred, w_b, dt, lever):
@@ -501,9 +413,22 @@ def _epoch(state: MRState, xs, n: int):
     the epoch's steps and their extra process variance ((K, n) or None)."""
     steps, extra = xs
     p = state.params
-    navs, nav_end, a_last, u_last, has_prev, acc, acc_w, v_start, w_b, C_pred = _epoch_nominal(
-        state, steps, n
+    nu = _n_u(n)
+    carry = (
+        state.nav,
+        state.gyro_bias,
+        state.accel_bias,
+        state.sensor,
+        state.dtheta_prev,
+        state.dv_prev,
+        state.has_prev,
+        state.nav.t,
+        jnp.zeros(nu),
+        jnp.zeros(nu),
     )
+    body = partial(_nominal_step, p=p, n=n)
+    carry, (navs, v_start, C_start, w_b, C_pred) = jax.lax.scan(body, carry, steps)
+    nav_end, _, _, _, a_last, u_last, has_prev, _, acc, acc_w = carry
     T = jnp.sum(
         jnp.where(steps.valid, steps.t - jnp.concatenate([state.nav.t[None], steps.t[:-1]]), 0.0)
     )
@@ -805,12 +730,15 @@ def mr_smooth(result: MRFilterResult) -> MRSmoothResult:
     w = _sample_weights(result.t, N - 1, K)[:, None]
     # Within epoch j: from e_j at its start to e_{j+1} + dx_j at its end (before the update).
     e_i = jnp.where(on_node, e_nodes[node], (1 - w) * e_nodes[j] + w * (e_nodes[j + 1] + dx[j]))
-    # The smoothed covariance between nodes: cubic (the variance is smooth across a node, so
+    # The smoothed variance between nodes: cubic (the variance is smooth across a node, so
     # linear interpolation is off by its curvature: ~2 % of a velocity sigma at mid-epoch
-    # after a fix in the canopy at 20 Hz).
+    # after a fix in the canopy at 20 Hz). The attitude block (off-diagonal terms): linear.
     t_nodes = result.t[jnp.minimum(jnp.arange(n_ep + 1) * K, N - 1)]
     var_i = jnp.maximum(_cubic(var_nodes, t_nodes, node, j, on_node[:, 0], w[:, 0]), 0.0)
-    att_i = _cubic(att_nodes, t_nodes, node, j, on_node[:, 0], w[:, 0])
+    w3 = w[:, :, None]
+    att_i = jnp.where(
+        on_node[:, :, None], att_nodes[node], (1 - w3) * att_nodes[j] + w3 * att_nodes[j + 1]
+    )
     nav_s, b_g_s, b_a_s = jax.vmap(inject)(result.nav, result.gyro_bias, result.accel_bias, e_i)
     sensor_s = result.sensor.at[:, : n - 15].add(e_i[:, 15:]) if n > 15 else result.sensor
     return MRSmoothResult(
@@ -832,7 +760,7 @@ def _cubic(y: Array, t: Array, node: Array, j: Array, on_node: Array, w: Array) 
     neighbours (Bessel's; de Boor 2001, A Practical Guide to Splines, ch. IV), one-sided at
     the ends; intervals of zero length (padding) have zero secant. Not monotone-limited: the
     smoothed variance has its minimum between the nodes after a fix, where a limiter's zero
-    slope would put it on the node."""
+    slope would put it on the node (1.2 % instead of 1.0 % there)."""
     h = jnp.diff(t)
     ok = h > 0
     bshape = (-1,) + (1,) * (y.ndim - 1)
