@@ -27,8 +27,16 @@ then the median, p95 and max over all later chunks, the median of the per-replay
 compiled step alone (``median_time`` on one chunk, no host work), and the number of
 compilations.
 
-Targets: 100 drops of 10 min at 200 Hz in <= 60 s; one second of 200 Hz data through the
-streaming estimator in < 20 ms (>= 50x real time), compiled once.
+Short-drop campaign with full outputs: ``SHORT_DROPS`` short CDS drops (tactical IMU, 200 Hz)
+through ``process_campaign`` and then ``write_outputs`` for each (figures, tables, report),
+seconds of processed data per wall second.
+
+Targets (issue 14): 100 drops of 10 min at 200 Hz in <= 60 s (the batch, minimal outputs:
+the campaign's results in memory); <= 4 minutes with full outputs (the batch plus 100 times
+the measured per-drop write time: projected, since writing 100 drops' outputs here would
+take longer than the batch); peak memory (this process's maximum resident set) <= 8 GB; the
+short-drop campaign with full outputs >= 100x real time; one second of 200 Hz data through
+the streaming estimator in < 20 ms (>= 50x real time), compiled once.
 
     .venv/bin/python experiments/bench_campaign.py [--drops 100] [--loop-drops 100]
 
@@ -68,6 +76,10 @@ CACHE = Path(__file__).resolve().parent / ".cache" / "campaign-10min"
 DROP_AGL_M = 2650.0
 BATCHES = (1, 8, 32, 100)
 TARGET_S = 60.0
+FULL_TARGET_S = 240.0
+PEAK_TARGET_GB = 8.0
+SHORT_DROPS = 6
+SHORT_TARGET_X = 100.0
 
 
 def campaign_drops(n: int) -> list:
@@ -174,8 +186,49 @@ def campaign(drops: list, loop_drops: int) -> tuple[dict, list[dict]]:
                 True,
             )
         )
+        full = r["batch_first_s"] + 100 * statistics.median(write_s)
+        table["full_outputs_100_projected_s"] = full
+        targets.append(
+            target(
+                "100 drops of 10 min with full outputs (batch + 100 x measured write, projected)",
+                full,
+                FULL_TARGET_S,
+                "s",
+                True,
+            )
+        )
+    targets.append(target("peak memory (max RSS)", peak_gb, PEAK_TARGET_GB, "GB", True))
     figure(rows, loop)
     return table, targets
+
+
+def short_campaign() -> tuple[dict, list[dict]]:
+    """``SHORT_DROPS`` short CDS drops: the campaign, then every drop's full outputs."""
+    drops = [
+        pj.simulate_drop("cds", "tactical", seed=300 + k, duration="short").drop
+        for k in range(SHORT_DROPS)
+    ]
+    data_s = sum(processed_samples(d) for d in drops) / 200.0
+    runs = []
+    for _ in range(2):  # the first run compiles the batch shape; the second is what a user
+        gc.collect()  # of a warm cache sees
+        t0 = time.perf_counter()
+        res = process_campaign(drops, progress=None)
+        t_batch = time.perf_counter() - t0
+        with tempfile.TemporaryDirectory() as tmp:
+            for name, r in res.results.items():
+                write_outputs(r, Path(tmp) / name, "best", StepLog(None))
+        runs.append((t_batch, time.perf_counter() - t0))
+        print(f"  short campaign: batch {t_batch:.1f} s, with outputs {runs[-1][1]:.1f} s")
+    table = {
+        "drops": SHORT_DROPS,
+        "data_s": data_s,
+        "runs_batch_and_total_s": runs,
+        "realtime_factor_first": data_s / runs[0][1],
+        "realtime_factor_warm": data_s / runs[1][1],
+    }
+    name = f"campaign of {SHORT_DROPS} short drops with full outputs, warm (data s per wall s)"
+    return table, [target(name, table["realtime_factor_warm"], SHORT_TARGET_X, "x", False)]
 
 
 def figure(rows: list[dict], loop: list[float]) -> None:
@@ -277,9 +330,16 @@ def main() -> None:
     ap.add_argument("--loop-drops", type=int, default=None, help="default: all drops")
     args = ap.parse_args()
     table, targets = streaming()
+    short, short_targets = short_campaign()
     drops = campaign_drops(args.drops)
     camp, camp_targets = campaign(drops, args.loop_drops or args.drops)
-    write_results(__file__, camp_targets + targets, campaign=camp, streaming=table)
+    write_results(
+        __file__,
+        camp_targets + short_targets + targets,
+        campaign=camp,
+        short_campaign=short,
+        streaming=table,
+    )
 
 
 if __name__ == "__main__":
