@@ -73,9 +73,11 @@ Smoother: the modified Bryson-Frazier recursion of ``smoother.py`` over epochs. 
 the smoothed correction is interpolated linearly in time between the epoch's start (the
 smoothed error of the filtered, corrected nominal) and its end before the update (that error
 plus the filter's correction ``dx``, relative to the same continuous nominal within the
-epoch); the smoothed covariance is interpolated between the epochs' nodes (a constant offset
-does not change a covariance). The correction varies over an epoch (20-100 ms) by the error
-rates times the epoch: under a millimetre for the position at these rates.
+epoch); the smoothed covariance between the epochs' nodes (a constant offset does not change
+a covariance): the variances by a cubic Hermite in time (Bessel slopes),
+the attitude block linearly (linear interpolation of a variance misses its curvature: 1.95 %
+of a velocity sigma mid-epoch at 20 Hz, 1.00 % cubic). The correction varies over an epoch
+(20-100 ms) by the error rates times the epoch: under a millimetre for the position at these rates.
 
 Memory: per epoch the filter keeps the accumulated sums and the fix's update inputs (about 170
 float64 for 27 states, 60 for 15), plus per-sample outputs; the smoother recomputes the epoch
@@ -95,6 +97,7 @@ from .._core.rotation import dcm_from_quat, skew
 from .._core.state import Imu, NavState
 from .._core.strapdown import _step_forward, step_inputs
 from .error_dynamics import (
+    ACCEL_BIAS,
     ATT,
     POS,
     VEL,
@@ -251,18 +254,26 @@ def _F_weighted(lat, h, v_n, u_sum: Array, weight: Array, noise: NoiseSpec, n: i
 
 
 def _transition(e: EpochData, noise: NoiseSpec, n: int):
-    """``(Phi, F_mean)`` of one epoch (module docstring)."""
+    """``(Phi, F_mean)`` of one epoch (module docstring). The position rows' correction
+    ``T M1_v / 2 - N_v`` is ``B_v (T acc / 2 - acc_w)``: the input-free part ``A`` of ``F``
+    cancels (its weights sum to ``T^2 / 2`` in both), so ``F`` is evaluated once."""
     M1 = _F_weighted(e.lat, e.h, e.v_n, e.acc, e.T, noise, n)
-    N = _F_weighted_tau(e, noise, n)
     Phi = jnp.eye(n) + M1 + 0.5 * M1 @ M1
-    Phi = Phi.at[POS].add(0.5 * e.T * M1[VEL] - N[VEL])
+    Phi = Phi.at[POS].add(_input_rows_v(0.5 * e.T * e.acc - e.acc_w, n))
     safe_T = jnp.where(e.T > 0, e.T, 1.0)
     return Phi, M1 / safe_T
 
 
-def _F_weighted_tau(e: EpochData, noise: NoiseSpec, n: int) -> Array:
-    # sum_k F_k dt_k tau_k: the weights dt_k tau_k sum to T^2/2 for contiguous steps.
-    return _F_weighted(e.lat, e.h, e.v_n, e.acc_w, 0.5 * e.T**2, noise, n)
+def _input_rows_v(d: Array, n: int) -> Array:
+    """The velocity rows (3, n) of the input part ``B u`` of ``F`` for an input sum ``d``
+    (``error_dynamics``' ``-[f_n x]`` and ``-C_nb`` columns, and the extra states')."""
+    rows = jnp.zeros((3, n)).at[:, ATT].set(-skew(d[0:3]))
+    rows = rows.at[:, ACCEL_BIAS].set(-d[3:12].reshape(3, 3))
+    if n > 15:
+        rows = rows.at[:, SCALE_A].set(-d[30:39].reshape(3, 3))
+    if n == 27:
+        rows = rows.at[:, MIS_A].set(d[39:48].reshape(3, 3))
+    return rows
 
 
 def _process_noise(C0: Array, p: MRParams, n: int) -> Array:
@@ -719,7 +730,11 @@ def mr_smooth(result: MRFilterResult) -> MRSmoothResult:
     w = _sample_weights(result.t, N - 1, K)[:, None]
     # Within epoch j: from e_j at its start to e_{j+1} + dx_j at its end (before the update).
     e_i = jnp.where(on_node, e_nodes[node], (1 - w) * e_nodes[j] + w * (e_nodes[j + 1] + dx[j]))
-    var_i = jnp.where(on_node, var_nodes[node], (1 - w) * var_nodes[j] + w * var_nodes[j + 1])
+    # The smoothed variance between nodes: cubic (the variance is smooth across a node, so
+    # linear interpolation is off by its curvature: ~2 % of a velocity sigma at mid-epoch
+    # after a fix in the canopy at 20 Hz). The attitude block (off-diagonal terms): linear.
+    t_nodes = result.t[jnp.minimum(jnp.arange(n_ep + 1) * K, N - 1)]
+    var_i = jnp.maximum(_cubic(var_nodes, t_nodes, node, j, on_node[:, 0], w[:, 0]), 0.0)
     w3 = w[:, :, None]
     att_i = jnp.where(
         on_node[:, :, None], att_nodes[node], (1 - w3) * att_nodes[j] + w3 * att_nodes[j + 1]
@@ -736,3 +751,31 @@ def mr_smooth(result: MRFilterResult) -> MRSmoothResult:
         correction=e_i,
         cov=None,
     )
+
+
+def _cubic(y: Array, t: Array, node: Array, j: Array, on_node: Array, w: Array) -> Array:
+    """Piecewise-cubic Hermite interpolation of node values ``y`` (n_nodes, ...) at times
+    ``t`` (n_nodes,) to the samples: on a node its value, else the cubic over interval ``j``
+    at the fraction ``w``. Node slopes are those of the parabola through the node and its two
+    neighbours (Bessel's; de Boor 2001, A Practical Guide to Splines, ch. IV), one-sided at
+    the ends; intervals of zero length (padding) have zero secant. Not monotone-limited: the
+    smoothed variance has its minimum between the nodes after a fix, where a limiter's zero
+    slope would put it on the node (1.2 % instead of 1.0 % there)."""
+    h = jnp.diff(t)
+    ok = h > 0
+    bshape = (-1,) + (1,) * (y.ndim - 1)
+    hb = jnp.where(ok, h, 1.0).reshape(bshape)
+    delta = jnp.where(ok.reshape(bshape), (y[1:] - y[:-1]) / hb, 0.0)  # (n_nodes - 1, ...)
+    h0, h1 = hb[:-1], hb[1:]
+    inner = (delta[:-1] * h1 + delta[1:] * h0) / (h0 + h1)
+    slope = jnp.concatenate([delta[:1], inner, delta[-1:]])  # (n_nodes, ...)
+    hj = hb[j]
+    wb = w.reshape(bshape)
+    w2_, w3 = wb * wb, wb * wb * wb
+    cubic = (
+        (2 * w3 - 3 * w2_ + 1) * y[j]
+        + (w3 - 2 * w2_ + wb) * hj * slope[j]
+        + (3 * w2_ - 2 * w3) * y[j + 1]
+        + (w3 - w2_) * hj * slope[j + 1]
+    )
+    return jnp.where(on_node.reshape(bshape), y[node], cubic)
