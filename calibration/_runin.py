@@ -9,15 +9,22 @@ difference at the fix times::
     d_i = gps_i - bus(t_i) = e_gps,i - e_bus(t_i)
 
 removes the aircraft's motion entirely. The bus error of an aircraft navigator (a GPS/INS blend)
-wanders over minutes; the receiver's error is white noise plus a slowly varying part. A straight
-line fitted to ``d`` over the run-in and read at ``t`` (not the plain mean: the bus error drifts
-within the window, ~0.5 m over a minute for a 1.5 m error correlated over 5 min, and a mean
-would carry the window's average bus error, not the one at ``t``) measures
-``e_gps(t) - e_bus(t)``, so the antenna position at ``t`` from the receiver alone is
-``bus(t) + d_fit(t)``, good to the receiver's correlated error (the fit removes only its white
-part). Blending that with the bus's own position (weights by
-the two variances) gives the antenna to the better of the two, usually the receiver's
-correlated level, where one interpolated bus sample is good only to the bus's metres.
+wanders over minutes; the receiver's error is white noise plus a slowly varying part. Both
+slowly varying errors are taken as first-order Gauss-Markov processes, the bus's of the stated
+sigma over ``bus_correlation_s`` (5 min), the receiver's of its correlated level over
+``receiver_correlation_s`` (1 min; a modern receiver, issue 13), and the bus error at ``t``
+follows from all the ``d`` by Gaussian conditioning (Rasmussen & Williams 2006, eq. 2.19)::
+
+    e_bus(t) | d  ~  N(k^T K^-1 d,  s_bus^2 - k^T K^-1 k),   K = Cov(d),  k = Cov(d, e_bus(t))
+
+so the antenna at ``t`` is ``bus(t) - k^T K^-1 d``: the bus and the receiver blended by their
+error models, the recent fixes weighed most where the bus error wanders. (A straight line
+fitted to ``d`` and read at ``t``, the first form of this blend, missed the bus's wander within
+the window, ~0.5 m over a minute, and stated a sigma without it: on nine of the accuracy
+study's drops its horizontal antenna errors were 1.4-1.6 times its sigma RMS, the
+conditioning's 1.0.) Neither correlation time is stated by a drop: the sigma reported is the
+largest error variance of the weights over correlation times from a third to three times the
+bus figure and half to twice the receiver's, so that it stays honest where they are off.
 
 What the data say and what is assumed:
 
@@ -26,9 +33,8 @@ What the data say and what is assumed:
 * the receiver's stated per-fix sigma (``pos_sigma_m``, one number, the RMS over the axes) is
   split over the axes in the measured white shape (horizontal and vertical errors are range
   errors mapped through the same satellite geometry), and its part above the white level is the
-  correlated error, which the average does *not* reduce (no correlation time is assumed: the
-  run-in may be shorter than it); at least half the white level is kept as correlated
-  (multipath and atmosphere never average out entirely);
+  correlated error; at least half the white level is kept as correlated (multipath and
+  atmosphere never average out entirely);
 * the bus position sigma is the aircraft IC's stated figure (``bus_position_sigma_m``).
 
 The antenna-to-load-station offset is not observable this way (both sources see the antenna);
@@ -70,19 +76,26 @@ def runin_antenna(
     bus_position_sigma_m=(2.0, 2.0, 3.0),
     min_fixes: int = 20,
     gate_sigmas: float = 5.0,
+    bus_correlation_s: float = 300.0,
+    receiver_correlation_s: float = 60.0,
+    max_fixes: int = 1200,
 ) -> RunInAntenna | None:
     """Blend the re-broadcast fixes of the ``window_s`` before ``t`` with the 1553 bus
-    (module docstring: a line fitted to fix minus bus, read at ``t``).
+    (module docstring: the bus error at ``t`` conditioned on every fix minus bus).
 
     Args:
         drop: with ``bus1553`` and ``gps`` tables (fixes before exit: the aircraft antenna).
         t: s, relative to the drop epoch, no later than first motion (the fixes used end there).
-        window_s: s of run-in averaged before ``t``.
+        window_s: s of run-in used before ``t``.
         bus_position_sigma_m: (3,) m, NED 1-sigma of the bus antenna position.
         min_fixes: fewer usable fixes give None (the bus alone is used).
         gate_sigmas: a receiver-minus-bus offset beyond this many sigmas of the two sources'
             stated errors (on any axis) means they disagree (a datum, a shifted receiver, a
             wrong bus word): None, the bus alone is used, rather than a start pulled to either.
+        bus_correlation_s, receiver_correlation_s: s, the nominal correlation times of the
+            bus's and the receiver's slowly varying errors (module docstring).
+        max_fixes: a longer run-in is averaged in blocks of consecutive fixes down to this
+            many (the conditioning's cost grows with its square).
 
     Returns:
         :class:`RunInAntenna`, or None without enough fixes inside the bus record or when the
@@ -130,24 +143,80 @@ def runin_antenna(
         stated = float(pj.DEFAULT_POS_SIGMA_M)
     stated2_axis = stated**2 * 3.0 * white2 / white2.sum()
     corr2 = np.maximum(stated2_axis - white2, 0.25 * white2)
-    n = d.shape[0]
-    X = np.stack([np.ones(n), tg - t_end], -1)
-    coef, *_ = np.linalg.lstsq(X, d, rcond=None)
-    var_intercept = float(np.linalg.inv(X.T @ X)[0, 0])  # per unit white variance
-    gps2 = white2 * var_intercept + corr2
     bus2 = np.asarray(bus_position_sigma_m, np.float64) ** 2
-    if np.any(np.abs(coef[0]) > gate_sigmas * np.sqrt(bus2 + gps2)):
+    # A datum or a shifted receiver: the two sources disagree beyond their stated errors.
+    if np.any(np.abs(np.median(d, axis=0)) > gate_sigmas * np.sqrt(bus2 + corr2 + white2)):
         return None
-    k = bus2 / (bus2 + gps2)
+    n = d.shape[0]
+    # A long run-in in blocks of m consecutive fixes averaged (their white part by m; the
+    # correlated parts hardly change over m fixes), the latest fix ending the last block.
+    m = -(-n // max_fixes)
+    if m > 1:
+        n_b = n // m
+        d = d[n - n_b * m :].reshape(n_b, m, 3).mean(1)
+        tg = tg[n - n_b * m :].reshape(n_b, m).mean(1)
+    white_eff2 = white2 / m
+    lag_d = np.abs(tg[:, None] - tg[None, :])
+    lag_t = np.abs(t_end - tg)
+    nominal = (bus_correlation_s, receiver_correlation_s)
+    corrected, var = np.empty(3), np.empty(3)
+    gps_var = np.empty(3)
+    for i in range(3):
+        a, var_nom = _conditioning_weights(lag_d, lag_t, bus2[i], corr2[i], white_eff2[i], *nominal)
+        corrected[i] = -(a @ d[:, i])  # antenna = bus - e_bus: minus the bus error's estimate
+        # The sigma stated is the largest error variance of these weights over correlation
+        # times from a third to three times the nominal bus figure and half to twice the
+        # receiver's (neither is stated by a drop): an honest sigma where they are off.
+        worst = var_nom
+        for tb_s in (bus_correlation_s / 3.0, bus_correlation_s, 3.0 * bus_correlation_s):
+            for tc_s in (receiver_correlation_s / 2.0, receiver_correlation_s,
+                         2.0 * receiver_correlation_s):  # fmt: skip
+                worst = max(
+                    worst,
+                    _estimator_variance(
+                        a, lag_d, lag_t, bus2[i], corr2[i], white_eff2[i], tb_s, tc_s
+                    ),
+                )
+        var[i] = worst
+        # The receiver alone (a bus prior 100 times wider): what the fixes say on their own.
+        _, gps_var[i] = _conditioning_weights(
+            lag_d, lag_t, 1e4 * bus2[i], corr2[i], white_eff2[i], *nominal
+        )
     return RunInAntenna(
-        correction_n=k * coef[0],
-        sigma_n=np.sqrt(bus2 * gps2 / (bus2 + gps2)),
-        gps_sigma_n=np.sqrt(gps2),
+        correction_n=corrected,
+        sigma_n=np.sqrt(var),
+        gps_sigma_n=np.sqrt(np.minimum(gps_var, 1e4 * bus2)),
         white_m=np.sqrt(white2),
         correlated_m=np.sqrt(corr2),
         fixes=int(n),
         span_s=float(tg[-1] - tg[0]),
     )
+
+
+def _covariances(lag_d, lag_t, bus2, corr2, white2, bus_s, receiver_s):
+    """Covariance of the fix-minus-bus differences ``d = e_gps - e_bus`` (receiver
+    Gauss-Markov plus white, bus Gauss-Markov: ``(n, n)``) and their covariance with the bus
+    error at ``t``, ``Cov(d_i, e_bus(t))`` (``(n,)``)."""
+    K = corr2 * np.exp(-lag_d / receiver_s) + bus2 * np.exp(-lag_d / bus_s)
+    K[np.diag_indices_from(K)] += white2
+    k = -bus2 * np.exp(-lag_t / bus_s)
+    return K, k
+
+
+def _conditioning_weights(lag_d, lag_t, bus2, corr2, white2, bus_s, receiver_s):
+    """Weights ``a`` with ``E[e_bus(t) | d] = a @ d`` (Gaussian conditioning, Rasmussen &
+    Williams 2006 eq. 2.19) and the posterior variance of ``e_bus(t)``."""
+    K, k = _covariances(lag_d, lag_t, bus2, corr2, white2, bus_s, receiver_s)
+    cf = np.linalg.cholesky(K)
+    a = np.linalg.solve(cf.T, np.linalg.solve(cf, k))
+    return a, float(max(bus2 - k @ a, 0.0))
+
+
+def _estimator_variance(a, lag_d, lag_t, bus2, corr2, white2, bus_s, receiver_s):
+    """Error variance of the estimate ``a @ d`` of ``e_bus(t)`` when the errors follow the
+    correlation times ``bus_s`` and ``receiver_s`` (not necessarily the weights' own)."""
+    K, k = _covariances(lag_d, lag_t, bus2, corr2, white2, bus_s, receiver_s)
+    return float(max(a @ K @ a - 2.0 * a @ k + bus2, 0.0))
 
 
 class LoadStation(NamedTuple):
@@ -356,9 +425,10 @@ def fit_load_station(
         )
     )
 
-    def solve(var):
-        N = H.T @ H / var + p_inv
-        x = np.linalg.solve(N, H.T @ y / var + p_inv @ x0)
+    def solve(var, rows=None, p=p_inv):
+        Hr, yr = (H, y) if rows is None else (H[rows], y[rows])
+        N = Hr.T @ Hr / var + p
+        x = np.linalg.solve(N, Hr.T @ yr / var + p @ x0)
         return x, np.linalg.inv(N)
 
     x, _ = solve(0.03**2)
@@ -369,7 +439,20 @@ def fit_load_station(
     # scaled by that ratio too, which shrinks the fit to the prior where the model fails.
     white2 = 0.5 * float(np.mean(np.diff(res, axis=0) ** 2))
     excess = max(var / max(white2, 1e-12), 1.0)
-    x, cov = solve(var * _correlation_time(res) * excess)
+    var_fit = var * _correlation_time(res) * excess
+    # The run-in's own scatter: the offset from each half of the window alone (a prior of
+    # 10 m) must agree within the two halves' covariances (chi-square of 3 degrees of freedom
+    # on average). A larger disagreement is an error the model does not hold (a poor sensor's
+    # in-run bias wandering beyond its datasheet, turbulence at the load station): the data's
+    # variance is scaled by it, so the fit moves from the prior only as far as the halves agree.
+    first = np.repeat(tj < np.median(tj), 3)
+    p_halves = p_inv.copy()
+    p_halves[0:3, 0:3] = np.eye(3) * 1e-2
+    xa, ca = solve(var_fit, first, p_halves)
+    xb, cb = solve(var_fit, ~first, p_halves)
+    dx = xa[0:3] - xb[0:3]
+    scatter = float(dx @ np.linalg.solve(ca[0:3, 0:3] + cb[0:3, 0:3], dx)) / 3.0
+    x, cov = solve(var_fit * max(scatter, 1.0))
     r, cov_r = x[0:3], cov[0:3, 0:3]
     if np.any(np.abs(r - prior) > gate_sigmas * np.sqrt(prior_sigma_m**2 + np.diag(cov_r))):
         return None

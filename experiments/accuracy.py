@@ -20,6 +20,7 @@ Writes ``experiments/results/accuracy.json`` and ``experiments/results/accuracy.
 """
 
 import argparse
+import json
 import sys
 import time
 from pathlib import Path
@@ -194,31 +195,50 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--quick", action="store_true", help="2 seeds (a smoke run)")
     ap.add_argument("--imu", nargs="+", default=list(PRESETS), choices=PRESETS)
+    ap.add_argument(
+        "--drops",
+        nargs="+",
+        metavar="SCENARIO:IMU:SEED",
+        help="only these drops (e.g. cds:tactical:1002), for development: the per-drop rows "
+        "are printed and written to --rows, experiments/results/accuracy.json is left alone",
+    )
+    ap.add_argument("--rows", type=Path, help="with --drops: write the per-drop rows here")
     args = ap.parse_args()
     presets = tuple(args.imu)
     n_seeds = 2 if args.quick else args.seeds
+    if args.drops:
+        plan = []
+        for spec in args.drops:
+            scenario, preset, seed = spec.split(":")
+            if scenario not in SCENARIOS or preset not in PRESETS:
+                ap.error(f"--drops {spec}: scenario in {SCENARIOS}, IMU in {PRESETS}")
+            plan.append((scenario, preset, int(seed)))
+    else:
+        plan = [(s, p, 1000 + k) for s in SCENARIOS for p in presets for k in range(n_seeds)]
     rows = []
     t0 = time.perf_counter()
-    total = len(SCENARIOS) * len(presets) * n_seeds
-    for scenario in SCENARIOS:
-        for preset in presets:
-            for seed in range(n_seeds):
-                rows.append(one_drop(scenario, preset, 1000 + seed))
-                r = rows[-1]
-                print(
-                    f"[{len(rows):3d}/{total}] {scenario:9s} {preset:8s} seed {seed:2d}: "
-                    f"horiz paper {r['paper_horiz_m']:7.2f} best {r['best_horiz_m']:6.2f} m, "
-                    f"vert paper {r['paper_vert_m']:6.2f} best {r['best_vert_m']:6.2f} m; "
-                    f"start h/v best {r['best_start_horiz_m']:4.2f}/{r['best_start_vert_m']:4.2f}"
-                    f" run-in IC {r['start_ic_horiz_m']:4.2f}/{r['start_ic_vert_m']:4.2f}"
-                    f" bus IC {r['ic_start_horiz_m']:4.2f}/{r['ic_start_vert_m']:4.2f} m; cover "
-                    + "/".join(
-                        f"{100 * r[f'cover_{ph}_within'] / max(r[f'cover_{ph}_n'], 1):3.0f}"
-                        for ph in PHASES
-                    )
-                    + f" % ({time.perf_counter() - t0:5.0f} s)",
-                    flush=True,
-                )
+    total = len(plan)
+    for scenario, preset, seed in plan:
+        rows.append(one_drop(scenario, preset, seed))
+        r = rows[-1]
+        print(
+            f"[{len(rows):3d}/{total}] {scenario:9s} {preset:8s} seed {seed:4d}: "
+            f"horiz paper {r['paper_horiz_m']:7.2f} best {r['best_horiz_m']:6.2f} m, "
+            f"vert paper {r['paper_vert_m']:6.2f} best {r['best_vert_m']:6.2f} m; "
+            f"start h/v best {r['best_start_horiz_m']:4.2f}/{r['best_start_vert_m']:4.2f}"
+            f" run-in IC {r['start_ic_horiz_m']:4.2f}/{r['start_ic_vert_m']:4.2f}"
+            f" bus IC {r['ic_start_horiz_m']:4.2f}/{r['ic_start_vert_m']:4.2f} m; cover "
+            + "/".join(
+                f"{100 * r[f'cover_{ph}_within'] / max(r[f'cover_{ph}_n'], 1):3.0f}"
+                for ph in PHASES
+            )
+            + f" % ({time.perf_counter() - t0:5.0f} s)",
+            flush=True,
+        )
+    if args.drops:
+        if args.rows is not None:
+            args.rows.write_text(json.dumps(rows, indent=2, default=float))
+        return
     summary = []
     targets = []
     goals = {"tactical": (1.0, 0.6), "consumer": (1.5, 1.0), "paper": (3.0, 3.0)}

@@ -26,7 +26,7 @@ from ._steps import StepLog
 # The 1553 antenna position's 1-sigma (NED, m) the aircraft IC states (the default of
 # calibration.aircraft_initial_state), shared by the run-in blend that replaces it.
 BUS_POSITION_SIGMA_M = (2.0, 2.0, 3.0)
-RUNIN_WINDOW_S = 60.0  # s of re-broadcast fixes before t0 blended with the bus (best method)
+RUNIN_WINDOW_S = 300.0  # s of re-broadcast fixes before t0 blended with the bus (best method)
 # The stated antenna-to-load-station offset's 1-sigma per axis (m): the default of
 # calibration.aircraft_initial_state, which the run-in fit (calibration.fit_load_station) takes
 # as its prior and replaces in the best method's start.
