@@ -283,11 +283,13 @@ def fit_load_station(
     prior_sigma_m: float = 0.5,
     tilt_sigma_rad: float = np.deg2rad(1.0),
     bias_sigma_m_s2: float = 0.03,
-    gyro_bias_sigma_rad_s: float = 0.0,
+    gyro_bias_sigma_rad_s=0.0,
     gyro_scale_sigma: float = 0.0,
     accel_scale_sigma: float = 0.0,
     gate_sigmas: float = 5.0,
     min_samples: int = 200,
+    gyro_bias_b=None,
+    imu: pj.Imu | None = None,
 ) -> LoadStation | None:
     """The antenna-to-load-station offset from the run-in: the payload's IMU against the 1553
     bus velocity while the load sits at its station (issue 13, "through the antenna-to-load-
@@ -324,6 +326,12 @@ def fit_load_station(
             offset (columns of the fit, to first order about the stated offset), so that a
             poor sensor's errors widen the offset's covariance instead of biasing it; zero:
             left out.
+        gyro_bias_b: (3,) rad/s, body: the gyro bias known from the stationary span, taken
+            off the rates first (a consumer gyro's turn-on bias, ~1 deg/s, is larger than the
+            aircraft's rates that make the offset observable); ``gyro_bias_sigma_rad_s`` is
+            then the sigma of what is left.
+        imu: the increments to use (those the bias was estimated on, e.g. a unit's
+            calibration applied); default the drop's own.
         gate_sigmas: a fitted offset further than this from the prior (in the prior's and the
             fit's sigmas) means the model does not hold (a load not rigid in the aircraft, a
             bad bus word): None.
@@ -340,10 +348,21 @@ def fit_load_station(
     t1 = float(t) - guard_s
     t0 = t1 - window_s
     tb = bus["t"].to_numpy(np.float64)
-    imu = pj.imu_from_drop(drop, t0 - 0.5, t1 + 0.5)
+    if imu is None:
+        imu = pj.imu_from_drop(drop, t0 - 0.5, t1 + 0.5)
+    else:
+        t_all = np.asarray(imu.t, np.float64)
+        k0, k1 = np.searchsorted(t_all, [t0 - 0.5, t1 + 0.5])
+        imu = type(imu)(*(np.asarray(x)[k0:k1] for x in imu))
     ti = np.asarray(imu.t, np.float64)
     dv = np.asarray(imu.dv_b, np.float64)
     dth = np.asarray(imu.dtheta_b, np.float64)
+    if gyro_bias_b is not None:  # the swing is read from the rates: a poor gyro's bias first
+        dth = (
+            dth
+            - np.asarray(gyro_bias_b, np.float64)
+            * np.diff(np.asarray(imu.t, np.float64), prepend=float(imu.t[0]))[:, None]
+        )
     if ti.size < 10:
         return None
     t0 = max(t0, tb[0], ti[1])
@@ -405,9 +424,10 @@ def fit_load_station(
         (sw * w_b[:, None, :], gyro_scale_sigma),
         (-Sj.reshape(-1, 3, 3), accel_scale_sigma),
     ):
-        if sigma > 0:
+        sigma = np.broadcast_to(np.asarray(sigma, np.float64), (3,))
+        if np.all(sigma > 0):
             extra.append(cols)
-            sig_extra.append(np.full(3, sigma))
+            sig_extra.append(sigma)
     H = np.concatenate([H, *extra], axis=2) if extra else H
     n_x = H.shape[2]
     H = H.reshape(-1, n_x)

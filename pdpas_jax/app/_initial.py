@@ -49,7 +49,13 @@ class InitialConditions:
 
 
 def aircraft_initial_conditions(
-    drop: Drop, t0: float, level_rpy: np.ndarray | None = None
+    drop: Drop,
+    t0: float,
+    level_rpy: np.ndarray | None = None,
+    *,
+    imu: Imu | None = None,
+    gyro_bias=None,
+    gyro_bias_sigma=None,
 ) -> InitialConditions:
     """The load's state at ``t0`` from the aircraft's 1553 navigation solution (paper step 1):
     :func:`calibration.aircraft_initial_state`, the rigging offset's roll and pitch fitted to
@@ -58,7 +64,10 @@ def aircraft_initial_conditions(
 
     Without usable clinometer readings the rigging is its prior (zero, 2 deg per axis); ``t0``
     outside the bus record takes the bus's nearest sample. ``level_rpy`` is not used (the
-    signature is shared with :func:`gps_initial_conditions`).
+    signature is shared with :func:`gps_initial_conditions`). ``imu``, ``gyro_bias`` and
+    ``gyro_bias_sigma`` ((3,) rad/s: :func:`stationary_errors`' bias and its sigma, estimated on
+    ``imu``): the run-in's load-station fit reads the rates with that bias taken off (default:
+    the drop's increments, the bias as its turn-on prior).
     """
     tb = drop.bus1553["t"].to_numpy(np.float64)
     t_bus = float(np.clip(t0, tb[0], tb[-1]))
@@ -92,9 +101,11 @@ def aircraft_initial_conditions(
         np.asarray(ic.rigging_rpy),
         prior_sigma_m=OFFSET_SIGMA_M,
         bias_sigma_m_s2=turn_on_a,
-        gyro_bias_sigma_rad_s=turn_on_g,
+        gyro_bias_sigma_rad_s=turn_on_g if gyro_bias_sigma is None else gyro_bias_sigma,
         gyro_scale_sigma=prior.gyro_scale,
         accel_scale_sigma=prior.accel_scale,
+        gyro_bias_b=None if gyro_bias is None else np.asarray(gyro_bias, np.float64),
+        imu=imu,
     )
     if fit is not None:
         C_na = np.asarray(ic.C_na, np.float64)

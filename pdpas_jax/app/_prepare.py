@@ -131,10 +131,20 @@ def start_state(drop: Drop, imu: Imu, t0: float, log: StepLog) -> StartState:
     errors, bias_sigma, stationary = stationary_errors(drop, imu, log)
     level = cal.levelled_rpy(imu, t0)
     if drop.bus1553 is not None and len(drop.bus1553):
-        step, fn = "initial conditions from aircraft data", aircraft_initial_conditions
+        ic = log.run(
+            "initial conditions from aircraft data",
+            aircraft_initial_conditions,
+            drop,
+            t0,
+            level,
+            imu=imu,
+            gyro_bias=errors.gyro_bias,
+            gyro_bias_sigma=bias_sigma[0],
+        )
     else:
-        step, fn = "initial conditions from GPS and levelling", gps_initial_conditions
-    ic = log.run(step, fn, drop, t0, level)
+        ic = log.run(
+            "initial conditions from GPS and levelling", gps_initial_conditions, drop, t0, level
+        )
     return StartState(errors, bias_sigma, stationary, ic)
 
 
