@@ -31,6 +31,13 @@ RUNIN_WINDOW_S = 300.0  # s of re-broadcast fixes before t0 blended with the bus
 # calibration.aircraft_initial_state, which the run-in fit (calibration.fit_load_station) takes
 # as its prior and replaces in the best method's start.
 OFFSET_SIGMA_M = 0.5
+# The load-station fit's accelerometer bias is a nuisance: its prior is the turn-on prior
+# widened this much. The turn-on prior is a rule of thumb (10 x the datasheet's instability), and
+# a consumer MEMS's real turn-on bias and misalignments (30 mg, 10 mrad x g) are ten times it: a
+# nuisance prior tighter than the sensor pushes what it cannot take into the offset (consumer
+# seed 1001: along-track 1.09 m off, 2.3 of its sigmas; widened: 0.71 m, the stated offset's
+# 0.61 m), while a tactical unit's bias is separated by the data either way.
+FIT_ACCEL_BIAS_WIDENING = 10.0
 
 
 @dataclass
@@ -100,7 +107,7 @@ def aircraft_initial_conditions(
         t_bus,
         np.asarray(ic.rigging_rpy),
         prior_sigma_m=OFFSET_SIGMA_M,
-        bias_sigma_m_s2=turn_on_a,
+        bias_sigma_m_s2=FIT_ACCEL_BIAS_WIDENING * turn_on_a,
         gyro_bias_sigma_rad_s=turn_on_g if gyro_bias_sigma is None else gyro_bias_sigma,
         gyro_scale_sigma=prior.gyro_scale,
         accel_scale_sigma=prior.accel_scale,
