@@ -136,6 +136,15 @@ def _check_load_station_fit(sim):
     assert np.linalg.norm(fit_err) < np.linalg.norm(prior_err), (fit_err, prior_err)
     assert abs(fit_err[0]) < 0.3, fit_err
     assert np.all(np.sqrt(np.diag(fit.cov_a)) <= 0.5)
+    # A consumer gyro's turn-on bias (1 deg/s) on the rates, taken off first (the stationary
+    # span's estimate): the fit is the unbiased one.
+    imu = pj.imu_from_drop(drop)
+    b = np.deg2rad([1.0, -0.7, 0.5])
+    dt = np.diff(np.asarray(imu.t), prepend=float(imu.t[0]))[:, None]
+    biased = imu._replace(dtheta_b=np.asarray(imu.dtheta_b) + b * dt)
+    rig = np.asarray(ic.rigging_rpy)
+    taken_off = cal.fit_load_station(drop, t, rig, imu=biased, gyro_bias_b=b)
+    np.testing.assert_allclose(taken_off.offset_a, fit.offset_a, atol=1e-6)
     off = dataclasses.replace(
         drop,
         settings=dataclasses.replace(
