@@ -15,7 +15,9 @@ given per phase (aircraft: first motion to exit; exit_to_gps; canopy_gps), with 
 sigmas as the method writes them.
 
 Run: ``nice -n 5 python experiments/accuracy.py [--seeds 3] [--quick]`` (3 scenarios x 3 IMU
-grades x seeds short drops; ~30 s a drop warm on 2 shared cores, ~15 min in all).
+grades x seeds short drops; ~30 s a drop warm on 2 shared cores, ~15 min in all). For
+development, ``--drops cds:tactical:1002 ... [--rows rows.json]`` runs only those drops and
+prints (and writes) their rows, leaving the results file alone.
 Writes ``experiments/results/accuracy.json`` and ``experiments/results/accuracy.png``.
 """
 
