@@ -27,11 +27,18 @@ from ._steps import StepLog
 # The 1553 antenna position's 1-sigma (NED, m) the aircraft IC states (the default of
 # calibration.aircraft_initial_state), shared by the run-in blend that replaces it.
 BUS_POSITION_SIGMA_M = (2.0, 2.0, 3.0)
-RUNIN_WINDOW_S = 60.0  # s of re-broadcast fixes before t0 blended with the bus (best method)
+RUNIN_WINDOW_S = 300.0  # s of re-broadcast fixes before t0 blended with the bus (best method)
 # The stated antenna-to-load-station offset's 1-sigma per axis (m): the default of
 # calibration.aircraft_initial_state, which the run-in fit (calibration.fit_load_station) takes
 # as its prior and replaces in the best method's start.
 OFFSET_SIGMA_M = 0.5
+# The load-station fit's accelerometer bias is a nuisance: its prior is the turn-on prior
+# widened this much. The turn-on prior is a rule of thumb (10 x the datasheet's instability), and
+# a consumer MEMS's real turn-on bias and misalignments (30 mg, 10 mrad x g) are ten times it: a
+# nuisance prior tighter than the sensor pushes what it cannot take into the offset (consumer
+# seed 1001: along-track 1.09 m off, 2.3 of its sigmas; widened: 0.71 m, the stated offset's
+# 0.61 m), while a tactical unit's bias is separated by the data either way.
+FIT_ACCEL_BIAS_WIDENING = 10.0
 
 
 @dataclass
@@ -50,7 +57,13 @@ class InitialConditions:
 
 
 def aircraft_initial_conditions(
-    drop: Drop, t0: float, level_rpy: np.ndarray | None = None
+    drop: Drop,
+    t0: float,
+    level_rpy: np.ndarray | None = None,
+    *,
+    imu: Imu | None = None,
+    gyro_bias=None,
+    gyro_bias_sigma=None,
 ) -> InitialConditions:
     """The load's state at ``t0`` from the aircraft's 1553 navigation solution (paper step 1):
     :func:`calibration.aircraft_initial_state`, the rigging offset's roll and pitch fitted to
@@ -59,7 +72,10 @@ def aircraft_initial_conditions(
 
     Without usable clinometer readings the rigging is its prior (zero, 2 deg per axis); ``t0``
     outside the bus record takes the bus's nearest sample. ``level_rpy`` is not used (the
-    signature is shared with :func:`gps_initial_conditions`).
+    signature is shared with :func:`gps_initial_conditions`). ``imu``, ``gyro_bias`` and
+    ``gyro_bias_sigma`` ((3,) rad/s: :func:`stationary_errors`' bias and its sigma, estimated on
+    ``imu``): the run-in's load-station fit reads the rates with that bias taken off (default:
+    the drop's increments, the bias as its turn-on prior).
     """
     tb = drop.bus1553["t"].to_numpy(np.float64)
     t_bus = float(np.clip(t0, tb[0], tb[-1]))
@@ -92,10 +108,12 @@ def aircraft_initial_conditions(
         t_bus,
         np.asarray(ic.rigging_rpy),
         prior_sigma_m=OFFSET_SIGMA_M,
-        bias_sigma_m_s2=turn_on_a,
-        gyro_bias_sigma_rad_s=turn_on_g,
+        bias_sigma_m_s2=FIT_ACCEL_BIAS_WIDENING * turn_on_a,
+        gyro_bias_sigma_rad_s=turn_on_g if gyro_bias_sigma is None else gyro_bias_sigma,
         gyro_scale_sigma=prior.gyro_scale,
         accel_scale_sigma=prior.accel_scale,
+        gyro_bias_b=None if gyro_bias is None else np.asarray(gyro_bias, np.float64),
+        imu=imu,
     )
     if fit is not None:
         C_na = np.asarray(ic.C_na, np.float64)
