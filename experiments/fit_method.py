@@ -5,7 +5,8 @@ One simulated short CDS drop per preset (and per seed); both methods on it as ``
 RMS against truth, and the fit's warm time (the compiled joint fit alone, second run of the
 drop: the first compiles). Targets (issue 15): the fit within 1.5x the best method's pre-GPS
 error on every preset (median over the seeds, horizontal and vertical), the whole-drop fit
-<= 2 s warm.
+<= 2 s warm. Each row also has the largest distance between the fit's forward run and its
+backward run from the fitted state at GPS acquisition (``forward_backward_max_m``).
 
 Run: ``python experiments/fit_method.py [--presets ideal tactical consumer paper] [--seeds 2]``;
 writes ``experiments/results/fit_method.json``.
@@ -60,6 +61,7 @@ def main():
             d = res.solutions["fit"].diagnostics
             row.update(fit_s=d["fit_seconds"], converged=d["converged"],
                        iterations=d["iterations"],
+                       forward_backward_max_m=d.get("forward_backward_max_m"),
                        fit_alone_s=alone.solutions["fit"].diagnostics["fit_seconds"],
                        fit_alone_cpu_s=alone.solutions["fit"].diagnostics["fit_cpu_seconds"],
                        process_fit_s=fit_alone[0], process_fit_cpu_s=fit_alone[1])  # fmt: skip

@@ -57,3 +57,12 @@ def test_campaign_runs_the_fit_as_process_does(sim, result):
     (res,) = camp.results.values()
     one = _pre_gps(result, "fit", "pos_horiz_m")
     assert abs(_pre_gps(res, "fit", "pos_horiz_m") - one) < 1e-6
+
+
+def test_backward_run_from_gps_acquisition_retraces_the_fit(result):
+    """The backward mechanization from the fitted state at GPS acquisition (the paper's
+    "run the INS solution backwards") with the fitted sensor errors retraces the forward
+    fitted run over the outage to the start: the same solution both ways, to the
+    mechanization's round-off and Picard error (measured 0.0 m on this drop; bound 1 cm)."""
+    fb = result.solutions["fit"].diagnostics["forward_backward_max_m"]
+    assert fb is not None and fb < 0.01, fb

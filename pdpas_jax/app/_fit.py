@@ -10,19 +10,27 @@ positions from GPS acquisition after exit to impact:
 * the start position through the antenna-to-load-station offset (the aircraft anchor of
   ``calibration.joint_problem``; a free NED offset without a 1553 bus), the aircraft antenna
   taken from the whole run-in (the bus and the pre-exit re-broadcast fixes blended,
-  :func:`runin_anchor`), as the best method starts;
+  :func:`runin_anchor`), the offset's prior the run-in fit's (``calibration.fit_load_station``)
+  with the antenna's own uncertainty folded in (:func:`start_priors`): the best method's start;
 * cubic B-spline biases on all six channels, knots every :data:`KNOT_SPACING_S`, tied to the
   stationary span's biases (their sigmas) and smoothed by the IMU specification;
 * scale factors and the six misalignments of each triad (the datasheet class's sigmas, also
   after ``--calibration`` removed the unit's own: the unit's residual sigmas are not passed on);
-* the GPS lever arm (drop.toml's prior, 0.1 m) and a constant GPS position offset.
+* the GPS lever arm (drop.toml's prior, 0.1 m) and a constant GPS position offset, its prior
+  the receiver's correlated error measured on the run-in, scaled by the receiver's stated
+  degradation after reacquisition (:func:`reacquisition_factor`). A loose offset (it was a
+  flat 1.5 / 1.5 / 3 m) let the fixes' absolute height go unused; one at the correlated
+  error alone made the fit trust a converging receiver's first seconds (metres off).
 
 The solution is the fitted forward mechanization from the start (first motion minus the
 pre-roll) to the end: through the outage between exit and GPS acquisition it is the INS run
 from the fitted state with the fitted sensor errors, so its error there is the fit's
-uncertainty carried by the mechanization (no filter, no smoother). Fixes after impact are not
-used (the shock's saturation is not modelled by the fit). The record is padded to the shape
-buckets of ``_records`` so drops of similar length share one compilation.
+uncertainty carried by the mechanization (no filter, no smoother). The INS is also run
+backward from the fitted state at GPS acquisition to the start (the paper's "run the INS
+solution backwards", :func:`backward_run`); with the fitted sensor errors it retraces the
+forward run, and their largest distance is reported (``forward_backward_max_m``). Fixes
+after impact are not used (the shock's saturation is not modelled by the fit). The record is
+padded to the shape buckets of ``_records`` so drops of similar length share one compilation.
 """
 
 from __future__ import annotations
@@ -38,10 +46,13 @@ import numpy as np
 import calibration as cal
 
 from .._core.earth import radii
+from .._core.mechanize import strapdown
 from .._core.rotation import rpy_from_quat
+from .._core.state import Imu, NavState
 from .._data.drop import Drop
 from .._data.fixes import fixes_from_drop, origin_of
 from .._estimation.events import Events
+from ._initial import BUS_POSITION_SIGMA_M, OFFSET_SIGMA_M, RUNIN_WINDOW_S
 from ._prepare import Prepared
 from ._records import SHAPE_BUCKET, Solution, pad_imu, trim
 from ._sensor_model import noise_spec, sensor_prior
@@ -71,6 +82,56 @@ def runin_anchor(aircraft: cal.AircraftIC, runin: cal.RunInAntenna) -> cal.Aircr
     return aircraft._replace(aircraft=ac, runin=runin)
 
 
+def reacquisition_factor(drop: Drop, fixes, events: Events) -> float:
+    """How much worse the receiver states its fixes used by the fit than its re-broadcast fixes
+    of the run-in: the median stated per-fix sigma of each, their ratio, at least 1 (1 without
+    stated sigmas or run-in fixes). After reacquisition a receiver's solution converges over
+    seconds and its stated accuracy says so; the fit takes the stated degradation to apply to
+    its correlated error as to the white (a converging solution is a slowly varying error,
+    not a white one: the constant GPS position offset has to hold it)."""
+    g = drop.gps
+    if "pos_sigma_m" not in g.columns or events.exit is None:
+        return 1.0
+    tg = g["t"].to_numpy(np.float64)
+    run_in = (tg < events.exit) & (tg >= events.exit - RUNIN_WINDOW_S)
+    before = g["pos_sigma_m"].to_numpy(np.float64)[run_in]
+    ok = np.isfinite(np.asarray(fixes.t))
+    used = np.asarray(fixes.pos_sigma_m, np.float64)[ok]
+    used = used if used.ndim == 1 else np.sqrt(np.mean(used**2, axis=1))
+    before, used = before[np.isfinite(before)], used[np.isfinite(used)]
+    if not before.size or not used.size or np.median(before) <= 0:
+        return 1.0
+    return max(float(np.median(used) / np.median(before)), 1.0)
+
+
+def start_priors(drop: Drop, ic, aircraft: cal.AircraftIC, fixes, events: Events) -> dict:
+    """The ``PriorSpec`` fields of the start position and the GPS position offset, the same
+    error budget the best method starts from (``_initial.runin_start``, ``_best``):
+
+    * the antenna-to-load-station offset's mean and variance from the run-in fit
+      (``calibration.fit_load_station``, ``ic.station``; else the stated offset, 0.5 m), plus
+      the variance of the aircraft antenna it hangs from (the run-in blend's ``sigma_n``, else
+      the bus's), rotated into the aircraft axes: the anchor parameters are the only freedom
+      of the start position, so they carry both;
+    * the GPS position offset's sigma: the receiver's correlated error measured on the run-in
+      (``runin.correlated_m``) times :func:`reacquisition_factor`; without a run-in the
+      ``PriorSpec`` default."""
+    C_na = np.asarray(aircraft.C_na, np.float64)
+    out = {}
+    var_a = np.full(3, OFFSET_SIGMA_M**2)
+    if ic.station is not None:
+        st = ic.station["fit"]
+        var_a = np.diagonal(np.asarray(st.cov_a, np.float64)).copy()
+        out["anchor"] = tuple(np.asarray(st.offset_a, np.float64))
+    antenna = BUS_POSITION_SIGMA_M if ic.runin is None else ic.runin.sigma_n
+    var_a = var_a + np.diagonal(C_na.T @ np.diag(np.square(np.asarray(antenna))) @ C_na)
+    out["anchor_sigma_m"] = tuple(np.sqrt(var_a))
+    if ic.runin is not None:
+        corr = np.asarray(ic.runin.correlated_m, np.float64)
+        out["position_bias_sigma_m"] = tuple(corr * reacquisition_factor(drop, fixes, events))
+    return out
+
+
 def fit_problem(drop: Drop, prep: Prepared, events: Events) -> tuple[cal.JointProblem, int]:
     """The whole-drop joint problem of ``prep`` (padded) and the number of real samples."""
     s = drop.settings
@@ -93,13 +154,17 @@ def fit_problem(drop: Drop, prep: Prepared, events: Events) -> tuple[cal.JointPr
         if ic.runin is not None:
             aircraft = runin_anchor(aircraft, ic.runin)
     prior = sensor_prior(drop)
+    if aircraft is not None:
+        anchor_kw = start_priors(drop, ic, aircraft, fixes, events)
+    else:
+        anchor_kw = {"anchor_sigma_m": tuple(ic.sigma["pos_m"])}
     g_sig = np.maximum(np.asarray(prep.bias_sigma[0], np.float64), 1e-9)  # rad/s
     a_sig = np.maximum(np.asarray(prep.bias_sigma[1], np.float64), 1e-8)  # m/s^2
     spec = cal.PriorSpec.from_settings(
         s,
         rpy_sigma_deg=tuple(np.rad2deg(np.asarray(ic.sigma["att_rad"], np.float64))),
         v_sigma_m_s=tuple(np.maximum(np.asarray(ic.sigma["vel_m_s"], np.float64), 0.05)),
-        anchor_sigma_m=(1.0, 0.5, 0.5) if aircraft is not None else tuple(ic.sigma["pos_m"]),
+        **anchor_kw,
         lever_arm_sigma_m=(0.1, 0.1, 0.1),
         gyro_level=tuple(np.asarray(prep.errors.gyro_bias, np.float64)),
         gyro_level_sigma=tuple(g_sig),
@@ -133,6 +198,54 @@ def fit_problem(drop: Drop, prep: Prepared, events: Events) -> tuple[cal.JointPr
     return problem, n
 
 
+def _backward(state, imu, errors, *, method, block_size, iterations):
+    return strapdown(state, imu, errors, backward=True, method=method, block_size=block_size,
+                     iterations=iterations)  # fmt: skip
+
+
+_backward_jit = jax.jit(_backward, static_argnames=("method", "block_size", "iterations"))
+
+
+def backward_run(fit: cal.JointFit, problem: cal.JointProblem, k: int,
+                 config: cal.JointConfig = FIT_CONFIG) -> NavState:
+    """The fitted INS run backward (the exact inverse of the forward map) from the fitted state
+    at sample ``k`` (GPS acquisition) to the start, with the fitted sensor errors: the paper's
+    "run the INS solution backwards" from a GPS-fitted state (PDPAS section D, step 5).
+
+    The increments up to ``k`` are padded in front to a multiple of ``SHAPE_BUCKET`` (one
+    compilation per bucket, whatever ``k``); returns the ``k + 1`` states at ``t[0..k]``
+    (NumPy)."""
+    L = int(math.ceil((k + 1) / SHAPE_BUCKET) * SHAPE_BUCKET)
+    pad = L - (k + 1)
+    t = np.asarray(problem.imu.t)[: k + 1]
+    dt = float(np.median(np.diff(t)))
+
+    def front(x):
+        x = np.asarray(x)[: k + 1]
+        return jnp.asarray(np.concatenate([np.broadcast_to(x[0], (pad, *x.shape[1:])), x]))
+
+    imu = Imu(jnp.asarray(np.concatenate([t[0] - dt * np.arange(pad, 0, -1), t])),
+              front(problem.imu.dtheta_b), front(problem.imu.dv_b))  # fmt: skip
+    e = fit.errors
+    errors = e._replace(gyro_bias=front(e.gyro_bias), accel_bias=front(e.accel_bias))
+    state = jax.tree.map(lambda x: jnp.asarray(np.asarray(x)[k]), fit.trajectory)
+    traj = _backward_jit(
+        state, imu, errors, method=config.method, block_size=config.block_size,
+        iterations=config.picard_iterations,
+    )  # fmt: skip
+    return jax.tree.map(lambda x: np.asarray(x)[pad:], traj)
+
+
+def position_difference_m(a: NavState, b: NavState) -> np.ndarray:
+    """Per-sample distance between two runs' positions, m (local radii: metres apart)."""
+    lat = np.asarray(a.lat_rad)
+    R_M, R_N = (np.asarray(x) for x in radii(lat))
+    h = np.asarray(a.h_m)
+    dn = (np.asarray(b.lat_rad) - lat) * (R_M + h)
+    de = (np.asarray(b.lon_rad) - np.asarray(a.lon_rad)) * (R_N + h) * np.cos(lat)
+    return np.sqrt(dn**2 + de**2 + (np.asarray(b.h_m) - h) ** 2)
+
+
 def run_fit(drop: Drop, prep: Prepared, log: StepLog) -> Solution:
     """The fit method's :class:`Solution` (module docstring)."""
     problem, n = fit_problem(drop, prep, prep.events)
@@ -142,6 +255,17 @@ def run_fit(drop: Drop, prep: Prepared, log: StepLog) -> Solution:
     jax.block_until_ready(fit.trajectory)
     seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
     nav = trim(fit.trajectory, n)
+    # The backward run from the fitted state at GPS acquisition: the outage as the paper
+    # reaches it, from the GPS side. With the fitted sensor errors it is the forward run's
+    # exact inverse, so the two agree to the mechanization's round-off and Picard error; the
+    # agreement is reported (a check that the fitted solution is one INS run both ways).
+    t_imu = np.asarray(prep.imu.t)
+    fb = None
+    if prep.events.gps_acquired is not None:
+        k_acq = int(np.clip(np.searchsorted(t_imu, prep.events.gps_acquired), 1, n - 1))
+        back = log.run("fit: INS backward from the fitted state at GPS acquisition",
+                       backward_run, fit, problem, k_acq)  # fmt: skip
+        fb = float(np.max(position_difference_m(trim(nav, k_acq + 1), back)))
     # The fitted start precedes the stated first motion by the pre-roll (finish_drop cuts it).
     k_fm = int(np.searchsorted(np.asarray(prep.imu.t), drop.settings.first_motion))
     rpy0 = np.rad2deg(np.asarray(rpy_from_quat(nav.q_nb[k_fm])))
@@ -173,6 +297,9 @@ def run_fit(drop: Drop, prep: Prepared, log: StepLog) -> Solution:
         "fixes": int(np.sum(np.asarray(problem.fixes.weight) > 0)),
         "spline_knots": int(problem.coef0.shape[0]),
         "fit_seconds": round(seconds, 4),
+        # max distance, first sample to GPS acquisition, between the forward run and the
+        # backward run from the fitted state at acquisition (None without acquisition)
+        "forward_backward_max_m": fb,
         # all threads' CPU seconds: on a shared machine the wall time counts the waits too
         "fit_cpu_seconds": round(cpu, 4),
     }
