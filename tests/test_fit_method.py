@@ -25,9 +25,9 @@ def _pre_gps(res, m, q):
 
 def test_fit_converges_and_stays_within_metres_before_gps(result):
     """The fit's pre-GPS position error on a tactical drop (exit to GPS acquisition, against
-    truth): within a few metres (measured 1.1-1.2 m horizontal, 0.7-1.6 m vertical on two other
-    seeds since the run-in start, experiments/fit_method.py; the best method 0.8-0.9 m and
-    0.4-0.5 m: the issue's 1.5x target is met horizontally, not vertically, on this preset)."""
+    truth): within a few metres (measured 0.5-0.9 m horizontal, 0.15-1.75 m vertical on three
+    other seeds with the best method's start budget, experiments/fit_method.py; the best
+    method 0.2-0.9 m and 0.2-1.3 m: the issue's 1.5x target met on this preset both ways)."""
     d = result.solutions["fit"].diagnostics
     assert d["converged"], d
     assert _pre_gps(result, "fit", "pos_horiz_m") < 2.0

@@ -114,3 +114,22 @@ def test_campaign_applies_the_unit_as_process_does(sim):
     (res,) = camp.results.values()
     assert res.summary["stationary_calibration"]["unit_calibration"]["unit"] == "sim-unit"
     assert abs(_pre_gps(res.errors) - _pre_gps(one.errors)) < 0.01
+
+
+def test_calibrate_units_flight_fit_finds_the_units_accel_scale(sim):
+    """``pdpas calibrate``'s flight fit (``flight_fit``: the joint fit of every drop in one
+    vmapped call) on one of the unit's drops: it converges, and the drop's accelerometer scale
+    factors are within 3 sigma of the simulator's unit, with a sigma below half the consumer
+    class's prior on z (gravity and the opening shock excite it). One drop: the unit file's
+    combined sigma needs two (run-to-run), so the per-drop estimate is checked."""
+    from pdpas_jax.app._calibrate import flight_fit
+    from pdpas_jax.app._sensor_model import sensor_prior
+
+    log = StepLog(None)
+    ff = flight_fit([sim.drop], [prepare_drop(sim.drop, log)], log)
+    assert ff["converged"] == [True], ff["converged"]
+    true = np.asarray(sim.truth["unit"].accel_scale)
+    err = np.abs(ff["accel_scale"][0] - true)
+    sigma = ff["accel_scale_sigma"][0]
+    assert np.all(err < 3.0 * sigma), (err, sigma)
+    assert sigma[2] < 0.5 * float(sensor_prior(sim.drop).accel_scale), sigma
