@@ -28,6 +28,24 @@ def test_combine_runs_mean_spread_and_sigma():
     assert c.runs == 400
 
 
+def test_combine_with_prior_counts_the_drops_shared_prior_once():
+    """Drops whose fits learnt nothing (posterior = the shared prior, the mean their noise)
+    give the prior back, not prior / sqrt(R) about their noise; drops that learnt much give
+    what combine_runs gives (the prior's share is then negligible)."""
+    from pdpas_jax.app._calibrate import combine_with_prior
+
+    p = 0.02
+    rng = np.random.default_rng(1)
+    nothing = combine_with_prior(0.01 * rng.standard_normal((4, 3)), np.full((4, 3), p), p)
+    assert np.allclose(nothing.sigma, p, rtol=1e-3)
+    assert np.all(np.abs(nothing.mean) < 1e-4), nothing.mean
+    x = 0.005 + 1e-4 * rng.standard_normal((4, 3))
+    learnt = combine_with_prior(x, np.full((4, 3), 1e-4), p)
+    plain = cal.combine_runs(x, np.full((4, 3), 1e-4))
+    np.testing.assert_allclose(learnt.mean, plain.mean, rtol=1e-4)
+    np.testing.assert_allclose(learnt.sigma, plain.sigma, rtol=1e-4)
+
+
 def test_combine_runs_agreeing_runs_have_no_spread_and_formal_sigma():
     c = cal.combine_runs([[1.0], [1.0], [1.0], [1.0]], [[0.1], [0.1], [0.1], [0.1]])
     assert c.spread[0] == 0.0

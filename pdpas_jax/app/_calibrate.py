@@ -185,6 +185,28 @@ def flight_fit(drops, preps, log: StepLog):
     }
 
 
+def combine_with_prior(values, sigmas, prior_sigma: float) -> cal.Combined:
+    """The unit value of a quantity every drop's fit estimated under the same zero-mean prior
+    (``prior_sigma``): each drop's data-only estimate (its posterior with the prior removed in
+    information form: ``1/s_d^2 = 1/s^2 - 1/p^2``, ``x_d = x s_d^2 / s^2``) combined by
+    ``calibration.combine_runs``, and the prior then counted once.
+
+    ``combine_runs`` on the posteriors themselves counts the prior once per drop: R drops that
+    learnt nothing about a scale factor (posterior sigma ~ prior, the paper-grade flight fits:
+    ``experiments/calibration_study.py``) gave a unit value with sigma prior / sqrt(R) whose
+    mean was the drops' noise, and applying it made the unit's other drops worse. A drop
+    whose posterior is no tighter than the prior carries (almost) no weight."""
+    x = np.asarray(values, np.float64)
+    s = np.asarray(sigmas, np.float64)
+    p2 = float(prior_sigma) ** 2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        info = np.maximum(1.0 / s**2 - 1.0 / p2, 1e-6 / p2)
+        c = cal.combine_runs(x / s**2 / info, 1.0 / np.sqrt(info))
+        info_c = 1.0 / c.sigma**2 + 1.0 / p2
+        mean = np.where(np.isfinite(c.mean), c.mean / c.sigma**2 / info_c, 0.0)
+    return c._replace(mean=mean, sigma=1.0 / np.sqrt(info_c))
+
+
 def calibrate_unit(
     drops, stationary_logs=(), *, unit: str = "", flight: bool = True, log: StepLog | None = None
 ) -> UnitCalibration:
@@ -225,10 +247,13 @@ def calibrate_unit(
     nan3 = np.full(3, np.nan)
     if flight:
         ff = flight_fit(drops, preps, log)
-        sg = cal.combine_runs(ff["gyro_scale"], ff["gyro_scale_sigma"])
-        sa = cal.combine_runs(ff["accel_scale"], ff["accel_scale_sigma"])
-        mg = cal.combine_runs(ff["gyro_misalign"], ff["gyro_misalign_sigma"])
-        ma = cal.combine_runs(ff["accel_misalign"], ff["accel_misalign_sigma"])
+        pr = sensor_prior(drops[0])
+        sg = combine_with_prior(ff["gyro_scale"], ff["gyro_scale_sigma"], pr.gyro_scale)
+        sa = combine_with_prior(ff["accel_scale"], ff["accel_scale_sigma"], pr.accel_scale)
+        mg = combine_with_prior(ff["gyro_misalign"], ff["gyro_misalign_sigma"],
+                                pr.gyro_misalign_rad)  # fmt: skip
+        ma = combine_with_prior(ff["accel_misalign"], ff["accel_misalign_sigma"],
+                                pr.accel_misalign_rad)  # fmt: skip
         mis = {
             "gyro_misalign": _matrix(mg.mean),
             "gyro_misalign_sigma": _matrix(mg.sigma),
