@@ -26,6 +26,15 @@ the unit multiplied by ``I + (K - 1) (S + M)``, the same for each drop; the true
 exact product): a unit outside its datasheet, the case a calibration exists for. The
 amplified unit is a what-if on the simulator's drops, not a claim about any real unit.
 
+Measured (``--eval 4 --amplify 1 3``, results/calibration_study.json): the simulator's unit is
+inside the filter's priors (scale factors 0.13-0.65 of the class's 2 %; one accelerometer
+misalignment entry 2.4x the 10 mrad prior, which the filter's 3 triad-rotation states cannot
+hold) and the true unit buys 1.04x (paper) / 0.94x (consumer) horizontally; at 3x the true
+unit buys 0.89x / 0.66x, so a calibration pays where the unit is outside its datasheet. The
+estimated unit falls short of the true one: its scale factors are prior-dominated (per drop
+0.46-0.99 of the prior), and on two paper drops the calibrated run is 5-9 m off (uncalibrated
+1.3-2.1 m): not the scale-factor combination (counting the prior once changed 2.17x to 1.99x).
+
 Run: ``python experiments/calibration_study.py [--grades paper consumer] [--cal 4] [--eval 3]
 [--amplify 1 3]``. Writes ``experiments/results/calibration_study.json``.
 """
