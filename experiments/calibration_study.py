@@ -29,8 +29,9 @@ amplified unit is a what-if on the simulator's drops, not a claim about any real
 Measured (``--eval 4 --amplify 1 3``, results/calibration_study.json): the simulator's unit is
 inside the filter's priors (scale factors 0.13-0.65 of the class's 2 %; one accelerometer
 misalignment entry 2.4x the 10 mrad prior, whose symmetric half the filter's 3 triad-rotation
-states cannot hold) and the true unit buys 1.04x (paper) / 0.94x (consumer) horizontally; at 3x the true
-unit buys 0.89x / 0.66x, so a calibration pays where the unit is outside its datasheet. The
+states cannot hold) and the true unit buys 1.04x (paper) / 0.94x (consumer) horizontally; at
+3x the true unit buys 0.89x / 0.66x, so a calibration pays where the unit is outside its
+datasheet. The
 estimated unit falls short of the true one: its scale factors are prior-dominated (per drop
 0.46-0.99 of the prior), and on two paper drops the calibrated run is 5-9 m off (uncalibrated
 1.3-2.1 m): not the scale-factor combination (counting the prior once changed 2.17x to 1.99x).
