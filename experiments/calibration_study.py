@@ -34,7 +34,10 @@ states cannot hold) and the true unit buys 1.04x (paper) / 0.94x (consumer) hori
 datasheet. The
 estimated unit falls short of the true one: its scale factors are prior-dominated (per drop
 0.46-0.99 of the prior), and on two paper drops the calibrated run is 5-9 m off (uncalibrated
-1.3-2.1 m): not the scale-factor combination (counting the prior once changed 2.17x to 1.99x).
+1.3-2.1 m): not the scale-factor combination (counting the prior once changed 2.17x to 1.99x)
+but the unit's noise figures: the Allan floors of the drops' short stationary spans read a
+gyro bias instability of 530-1740 deg/h (datasheet 180), and with the same unit minus its
+noise figures those two drops are 2.09 and 1.47 m (a one-off check, not in this script).
 
 Run: ``python experiments/calibration_study.py [--grades paper consumer] [--cal 4] [--eval 3]
 [--amplify 1 3]``. Writes ``experiments/results/calibration_study.json``.
