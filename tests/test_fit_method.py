@@ -25,9 +25,9 @@ def _pre_gps(res, m, q):
 
 def test_fit_converges_and_stays_within_metres_before_gps(result):
     """The fit's pre-GPS position error on a tactical drop (exit to GPS acquisition, against
-    truth): within a few metres (measured 1.1-1.2 m horizontal, 0.7-1.6 m vertical on two other
-    seeds since the run-in start, experiments/fit_method.py; the best method 0.8-0.9 m and
-    0.4-0.5 m: the issue's 1.5x target is met horizontally, not vertically, on this preset)."""
+    truth): within a few metres (measured 0.5-0.9 m horizontal, 0.15-1.75 m vertical on three
+    other seeds with the best method's start budget, experiments/fit_method.py; the best
+    method 0.2-0.9 m and 0.2-1.3 m: the issue's 1.5x target met on this preset both ways)."""
     d = result.solutions["fit"].diagnostics
     assert d["converged"], d
     assert _pre_gps(result, "fit", "pos_horiz_m") < 2.0
@@ -57,3 +57,12 @@ def test_campaign_runs_the_fit_as_process_does(sim, result):
     (res,) = camp.results.values()
     one = _pre_gps(result, "fit", "pos_horiz_m")
     assert abs(_pre_gps(res, "fit", "pos_horiz_m") - one) < 1e-6
+
+
+def test_backward_run_from_gps_acquisition_retraces_the_fit(result):
+    """The backward mechanization from the fitted state at GPS acquisition (the paper's
+    "run the INS solution backwards") with the fitted sensor errors retraces the forward
+    fitted run over the outage to the start: the same solution both ways, to the
+    mechanization's round-off and Picard error (measured 0.0 m on this drop; bound 1 cm)."""
+    fb = result.solutions["fit"].diagnostics["forward_backward_max_m"]
+    assert fb is not None and fb < 0.01, fb
