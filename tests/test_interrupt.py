@@ -55,7 +55,9 @@ sys.exit(C.campaign_command(Namespace(out=out, drops=drops, batch_size=2, repair
 
 
 def start(out: Path, tag: str, pause: str | None = None, pause_s: float = 120.0, marker=None):
-    env = dict(os.environ, PYTHONPATH=str(ROOT), JAX_PLATFORMS="cpu")
+    # The stand-in writer lives in this driver: the outputs are written in-process (a spawned
+    # output worker would import the real writer; that path: test_campaign's worker tests).
+    env = dict(os.environ, PYTHONPATH=str(ROOT), JAX_PLATFORMS="cpu", PDPAS_OUTPUT_WORKERS="0")
     env.pop("PDPAS_TEST_PAUSE", None)
     if pause:
         env.update(PDPAS_TEST_PAUSE=pause, PDPAS_TEST_PAUSE_S=str(pause_s))
