@@ -120,3 +120,34 @@ def test_apply_calibration_keeps_the_vertical_bias_and_takes_the_units_horizonta
     assert sig_a[2] == pytest.approx(0.03)
     assert unit_settings(u)["accel_vrw_m_s_rt_h"] == pytest.approx(3e-3 * 60.0)
     assert "gyro_bias_instability_deg_h" not in unit_settings(u)  # not determined
+
+
+def _motionless(rng, n: int, dt: float, gyro_rate):
+    from pdpas_jax import Imu
+
+    dv = np.array([0.0, 0.0, -9.8]) * dt + 0.02 * np.sqrt(dt) * rng.standard_normal((n, 3))
+    return Imu(np.arange(n) * dt, gyro_rate * dt, dv)
+
+
+def test_span_noise_reads_a_floor_only_where_it_stands_above_the_white_noise():
+    """A short span of white noise has a lowest point too (its own scatter): no bias
+    instability may be read from it (the datasheet stays). A Gauss-Markov bias well above the
+    white line is read (as the flicker floor's convention does, ~0.56 of its sigma here)."""
+    from pdpas_jax.app._calibrate import span_noise
+
+    rng = np.random.default_rng(5)
+    arw = 1e-3  # rad/sqrt(s)
+    for n, dt in ((6000, 0.01), (400, 0.01)):
+        white = arw / np.sqrt(dt) * rng.standard_normal((n, 3))
+        g_white, g_floor, *_ = span_noise(_motionless(rng, n, dt, white))
+        assert np.all(np.isnan(g_floor)), g_floor
+        assert np.all(np.abs(g_white / arw - 1.0) < 0.2), g_white
+    n, dt, tc, sigma = 30000, 0.02, 5.0, 5e-3
+    a = np.exp(-dt / tc)
+    drive = sigma * np.sqrt(1 - a * a) * rng.standard_normal((n, 3))
+    bias = np.zeros((n, 3))
+    for k in range(1, n):
+        bias[k] = a * bias[k - 1] + drive[k]
+    rate = arw / np.sqrt(dt) * rng.standard_normal((n, 3)) + bias
+    _, g_floor, *_ = span_noise(_motionless(rng, n, dt, rate))
+    assert np.all((g_floor > 0.3 * sigma) & (g_floor < 1.5 * sigma)), g_floor / sigma

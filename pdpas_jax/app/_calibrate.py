@@ -18,8 +18,9 @@ What is estimated, and from what:
 * **white noise and bias instability** per axis from the overlapping Allan deviation of every
   motionless span (the drops' ``[stationary]`` spans and the ``--stationary`` logs: their span,
   or the whole record when they state none): white noise is the median over spans, the bias
-  instability the floor of the longest span whose curve turns (NaN when no span is long
-  enough to show it: a few times the bias's correlation time).
+  instability the floor of the longest span whose curve turns and stands clear of the white
+  noise (``span_noise``; NaN when no span is long enough to show it: a few times the bias's
+  correlation time; the drops' own few-second spans never are, and the datasheet stays).
 
 The unit file's format and how processing applies it: ``_unit.py``.
 """
@@ -40,7 +41,7 @@ import calibration as cal
 import pdpas_jax as pj
 
 from .._core.errors import DropError
-from .._estimation.allan import allan_deviation, noise_from_allan
+from .._estimation.allan import FLICKER_FLOOR, allan_deviation, noise_from_allan
 from ._initial import RUNIN_WINDOW_S
 from ._prepare import prepare_drop
 from ._records import SHAPE_BUCKET, pad_imu
@@ -54,11 +55,22 @@ JOINT_CONFIG = cal.JointConfig(fit_scale=True, fit_misalignment=True)
 
 # ------------------------------------------------------------------ motionless spans
 
+#: standard errors of the Allan estimate by which a floor must stand above the white-noise
+#: line to be read as bias instability (``span_noise``)
+FLOOR_SIGMAS = 3.0
+
 
 def span_noise(imu: pj.Imu, t_start=None, t_end=None):
     """``(gyro_white, gyro_bi, accel_white, accel_bi, duration_s)`` of a motionless span: per axis,
-    rad/sqrt(s), rad/s, m/s/sqrt(s), m/s^2 (NaN where the span does not show the term; a floor
-    counts only where the curve turned up again after it)."""
+    rad/sqrt(s), rad/s, m/s/sqrt(s), m/s^2 (NaN where the span does not show the term).
+
+    A floor counts only where the curve turned up again after it AND stands above the white
+    line ``N / sqrt(tau)`` by more than ``FLOOR_SIGMAS`` standard errors of the Allan estimate
+    there (relative error ``1 / sqrt(2 (T / tau - 1))`` for a span of ``T`` s). At the minimum
+    of white noise plus a rising term the white line is ~0.71 of the deviation; on a span of a
+    few seconds the lowest point is the white noise's own scatter (~1: the drops' 2-4 s spans
+    read 500-2000 deg/h for a 180 deg/h gyro). Such a reading is no bias instability, and the
+    datasheet figure stays."""
     t = np.asarray(imu.t)
     sel = (t >= (-np.inf if t_start is None else t_start)) & (
         t <= (np.inf if t_end is None else t_end)
@@ -66,6 +78,7 @@ def span_noise(imu: pj.Imu, t_start=None, t_end=None):
     if sel.sum() < 100:
         raise ValueError(f"a motionless span needs >= 100 IMU samples, got {int(sel.sum())}")
     dt = float(np.median(np.diff(t[sel])))
+    duration = float(t[sel][-1] - t[sel][0])
     out = []
     for x in (np.asarray(imu.dtheta_b)[sel], np.asarray(imu.dv_b)[sel]):
         taus, adev = allan_deviation(x[1:], dt, increments=True)
@@ -73,10 +86,13 @@ def span_noise(imu: pj.Imu, t_start=None, t_end=None):
         for j in range(3):
             noise = noise_from_allan(taus, adev[:, j])
             white[j] = noise.white
-            if noise.tau_bias_instability < 0.6 * taus[-1]:
+            tau_f = noise.tau_bias_instability
+            white_share = noise.white / math.sqrt(tau_f) / (noise.bias_instability * FLICKER_FLOOR)
+            rel_error = 1.0 / math.sqrt(max(2.0 * (duration / tau_f - 1.0), 1e-12))
+            if tau_f < 0.6 * taus[-1] and white_share <= 1.0 / (1.0 + FLOOR_SIGMAS * rel_error):
                 floor[j] = noise.bias_instability
         out += [white, floor]
-    return (*out, float(t[sel][-1] - t[sel][0]))
+    return (*out, duration)
 
 
 def _stationary_imu(drop: pj.Drop):
