@@ -29,15 +29,15 @@ amplified unit is a what-if on the simulator's drops, not a claim about any real
 Measured (``--eval 4 --amplify 1 3``, results/calibration_study.json): the simulator's unit is
 inside the filter's priors (scale factors 0.13-0.65 of the class's 2 %; one accelerometer
 misalignment entry 2.4x the 10 mrad prior, whose symmetric half the filter's 3 triad-rotation
-states cannot hold) and the true unit buys 1.04x (paper) / 0.94x (consumer) horizontally; at
-3x the true unit buys 0.89x / 0.66x, so a calibration pays where the unit is outside its
-datasheet. The
-estimated unit falls short of the true one: its scale factors are prior-dominated (per drop
-0.46-0.99 of the prior), and on two paper drops the calibrated run is 5-9 m off (uncalibrated
-1.3-2.1 m): not the scale-factor combination (counting the prior once changed 2.17x to 1.99x)
-but the unit's noise figures: the Allan floors of the drops' short stationary spans read a
-gyro bias instability of 530-1740 deg/h (datasheet 180), and with the same unit minus its
-noise figures those two drops are 2.09 and 1.47 m (a one-off check, not in this script).
+states cannot hold), and the true unit buys 1.04x (paper) / 0.90x (consumer) horizontally; at
+3x the true unit buys 0.90x / 0.63x, so a calibration pays where the unit is outside its
+datasheet. The estimated unit now reaches that ceiling: 1.05x / 0.90x, and 0.79x / 0.85x at
+3x (its scale factors are prior-dominated: per drop 0.46-0.99 of the prior). Before, two paper
+drops came out 5-9 m off calibrated (uncalibrated 1.3-2.1 m), 1.99x over the four: the Allan
+floors of the drops' 2-4 s motionless spans read the white noise's own scatter as a gyro bias
+instability of 530-2050 deg/h (datasheet 180); ``pdpas calibrate`` now reads a floor only
+where it stands clear of the white-noise line (``span_noise``), so those spans leave the
+datasheet figure in place.
 
 Run: ``python experiments/calibration_study.py [--grades paper consumer] [--cal 4] [--eval 3]
 [--amplify 1 3]``. Writes ``experiments/results/calibration_study.json``.
