@@ -228,9 +228,11 @@ def backward_run(fit: cal.JointFit, problem: cal.JointProblem, k: int,
     e = fit.errors
     errors = e._replace(gyro_bias=front(e.gyro_bias), accel_bias=front(e.accel_bias))
     state = jax.tree.map(lambda x: jnp.asarray(np.asarray(x)[k]), fit.trajectory)
-    traj = _backward_jit(
-        state, imu, errors, method=config.method, block_size=config.block_size,
-        iterations=config.picard_iterations,
+    # Through the stored executables as the fit itself (a warm process neither traces nor
+    # lowers it: ~0.9 s of a warm --compare as a plain jitted call).
+    traj = cal.run_program(
+        "fit_backward", _backward_jit, state, imu, errors, method=config.method,
+        block_size=config.block_size, iterations=config.picard_iterations,
     )  # fmt: skip
     return jax.tree.map(lambda x: np.asarray(x)[pad:], traj)
 
