@@ -234,3 +234,13 @@ def test_campaign_parser_takes_outputs():
     with pytest.raises(SystemExit) as err:
         _parser().parse_args(["campaign", "d1", "--out", "o", "--outputs", "some"])
     assert err.value.code == 2
+
+
+def test_bad_output_workers_variable_is_a_clear_error(monkeypatch, tmp_path, capsys):
+    from pdpas_jax.app import main
+
+    monkeypatch.setenv("PDPAS_OUTPUT_WORKERS", "two")
+    assert main(["campaign", str(tmp_path / "d1"), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "PDPAS_OUTPUT_WORKERS" in err and "'two'" in err and "Traceback" not in err
+    assert not (tmp_path / "o").exists()

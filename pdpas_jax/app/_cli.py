@@ -139,12 +139,16 @@ def _cmd_replay(args: argparse.Namespace) -> int:
 
 
 def _cmd_campaign(args: argparse.Namespace) -> int:
-    from ._campaign import campaign_command
+    from ._campaign import campaign_command, output_workers
     from ._range import check_crs_option
 
     check_crs_option(args.crs)
     if args.batch_size < 1:
         raise UserError(f"--batch-size must be >= 1, got {args.batch_size}")
+    try:
+        output_workers(1, 1)  # a bad PDPAS_OUTPUT_WORKERS fails before any drop is loaded
+    except ValueError as e:
+        raise UserError(str(e)) from None
     return campaign_command(args)
 
 
