@@ -159,10 +159,13 @@ def runin_antenna(
     lag_d = np.abs(tg[:, None] - tg[None, :])
     lag_t = np.abs(t_end - tg)
     nominal = (bus_correlation_s, receiver_correlation_s)
+    memo: dict = {}  # the decay matrices of these lags, shared by the axes and the sweep
     corrected, var = np.empty(3), np.empty(3)
     gps_var = np.empty(3)
     for i in range(3):
-        a, var_nom = _conditioning_weights(lag_d, lag_t, bus2[i], corr2[i], white_eff2[i], *nominal)
+        a, var_nom = _conditioning_weights(
+            lag_d, lag_t, bus2[i], corr2[i], white_eff2[i], *nominal, memo=memo
+        )
         corrected[i] = -(a @ d[:, i])  # antenna = bus - e_bus: minus the bus error's estimate
         # The sigma stated is the largest error variance of these weights over correlation
         # times from a third to three times the nominal bus figure and half to twice the
@@ -174,13 +177,13 @@ def runin_antenna(
                 worst = max(
                     worst,
                     _estimator_variance(
-                        a, lag_d, lag_t, bus2[i], corr2[i], white_eff2[i], tb_s, tc_s
+                        a, lag_d, lag_t, bus2[i], corr2[i], white_eff2[i], tb_s, tc_s, memo
                     ),
                 )
         var[i] = worst
         # The receiver alone (a bus prior 100 times wider): what the fixes say on their own.
         _, gps_var[i] = _conditioning_weights(
-            lag_d, lag_t, 1e4 * bus2[i], corr2[i], white_eff2[i], *nominal
+            lag_d, lag_t, 1e4 * bus2[i], corr2[i], white_eff2[i], *nominal, memo=memo
         )
     return RunInAntenna(
         correction_n=corrected,
@@ -193,30 +196,47 @@ def runin_antenna(
     )
 
 
-def _covariances(lag_d, lag_t, bus2, corr2, white2, bus_s, receiver_s):
+def _decay(lag, s, memo, tag):
+    """``exp(-lag / s)``, kept in ``memo`` (one dict per pair of lag arrays) when given: the
+    sigma's sweep over correlation times uses each of a few matrices on all three axes."""
+    if memo is None:
+        return np.exp(-lag / s)
+    key = (tag, s)
+    if key not in memo:
+        memo[key] = np.exp(-lag / s)
+    return memo[key]
+
+
+def _covariances(lag_d, lag_t, bus2, corr2, white2, bus_s, receiver_s, memo=None):
     """Covariance of the fix-minus-bus differences ``d = e_gps - e_bus`` (receiver
     Gauss-Markov plus white, bus Gauss-Markov: ``(n, n)``) and their covariance with the bus
     error at ``t``, ``Cov(d_i, e_bus(t))`` (``(n,)``)."""
-    K = corr2 * np.exp(-lag_d / receiver_s) + bus2 * np.exp(-lag_d / bus_s)
+    K = corr2 * _decay(lag_d, receiver_s, memo, "d") + bus2 * _decay(lag_d, bus_s, memo, "d")
     K[np.diag_indices_from(K)] += white2
-    k = -bus2 * np.exp(-lag_t / bus_s)
+    k = -bus2 * _decay(lag_t, bus_s, memo, "t")
     return K, k
 
 
-def _conditioning_weights(lag_d, lag_t, bus2, corr2, white2, bus_s, receiver_s):
+def _conditioning_weights(lag_d, lag_t, bus2, corr2, white2, bus_s, receiver_s, memo=None):
     """Weights ``a`` with ``E[e_bus(t) | d] = a @ d`` (Gaussian conditioning, Rasmussen &
     Williams 2006 eq. 2.19) and the posterior variance of ``e_bus(t)``."""
-    K, k = _covariances(lag_d, lag_t, bus2, corr2, white2, bus_s, receiver_s)
+    K, k = _covariances(lag_d, lag_t, bus2, corr2, white2, bus_s, receiver_s, memo)
     cf = np.linalg.cholesky(K)
     a = np.linalg.solve(cf.T, np.linalg.solve(cf, k))
     return a, float(max(bus2 - k @ a, 0.0))
 
 
-def _estimator_variance(a, lag_d, lag_t, bus2, corr2, white2, bus_s, receiver_s):
+def _estimator_variance(a, lag_d, lag_t, bus2, corr2, white2, bus_s, receiver_s, memo=None):
     """Error variance of the estimate ``a @ d`` of ``e_bus(t)`` when the errors follow the
-    correlation times ``bus_s`` and ``receiver_s`` (not necessarily the weights' own)."""
-    K, k = _covariances(lag_d, lag_t, bus2, corr2, white2, bus_s, receiver_s)
-    return float(max(a @ K @ a - 2.0 * a @ k + bus2, 0.0))
+    correlation times ``bus_s`` and ``receiver_s`` (not necessarily the weights' own):
+    ``a K a - 2 a k + s_bus^2``, with ``a K a`` summed term by term (no ``K`` built)."""
+    aKa = (
+        corr2 * (a @ (_decay(lag_d, receiver_s, memo, "d") @ a))
+        + bus2 * (a @ (_decay(lag_d, bus_s, memo, "d") @ a))
+        + white2 * (a @ a)
+    )
+    k = -bus2 * _decay(lag_t, bus_s, memo, "t")
+    return float(max(aKa - 2.0 * a @ k + bus2, 0.0))
 
 
 class LoadStation(NamedTuple):
