@@ -69,3 +69,22 @@ def test_save_figure_writes_the_pixels_savefig_renders(tmp_path):
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=DPI)
     assert np.array_equal(ours, np.asarray(Image.open(buf).convert("RGB")))
+
+
+def test_cached_text_draws_agg_pixels(tmp_path):
+    """Text from the canvas's layout and glyph caches (every tick label, label, title and
+    legend, rotated ones too, drawn twice so that the second draw is all cache hits) is
+    pixel for pixel what Matplotlib's own Agg canvas draws."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    fig, axes = new_figure(3)
+    _draw(fig, axes, 2)
+    axes[1, 0].text(20.0, 3.0, "rotated 30 deg: 0123456789 σ", rotation=30.0)
+    axes[2, 0].legend(loc="upper right")
+    first = _pixels(fig, tmp_path / "first.png")
+    again = _pixels(fig, tmp_path / "again.png")
+    FigureCanvasAgg(fig)  # Matplotlib's canvas and renderer
+    fig.canvas.draw()
+    stock = np.asarray(fig.canvas.buffer_rgba())[..., :3]
+    assert np.array_equal(first, stock)
+    assert np.array_equal(again, stock)

@@ -114,13 +114,126 @@ def grid_box(size: tuple[float, float], hspace: float = 0.12, wspace: float = 0.
 
 
 def canvas_figure(size: tuple[float, float]) -> Figure:
-    """An empty `Figure` of ``size`` inches at `DPI` with its own Agg canvas."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    """An empty `Figure` of ``size`` inches at `DPI` with its own Agg canvas (the canvas of
+    `_text_cache_classes`: Agg's, with text drawn from cached layouts and glyph bitmaps)."""
     from matplotlib.figure import Figure
 
     fig = Figure(figsize=size, dpi=DPI)
-    FigureCanvasAgg(fig)
+    _text_cache_classes()[1](fig)
     return fig
+
+
+_CLASSES: tuple[type, type] | None = None
+
+
+def _text_cache_classes() -> tuple[type, type]:
+    """(renderer, canvas): Matplotlib's Agg renderer and canvas, but text drawn from caches.
+
+    Agg lays out every string again at each draw (FreeType and HarfBuzz shaping, ~0.8 ms for a
+    tick label) and renders every glyph again; a figure's ~40 tick labels, labels and legend
+    entries are the same strings in figure after figure. The renderer keeps, per font and
+    size, the layout of each string and, per glyph and sub-pixel phase (1/64 px, FreeType's
+    grid), the glyph's bitmap rendered at that phase; a glyph placed at (X, Y) in 26.6 fixed
+    point is the bitmap of phase (X mod 64, Y mod 64) shifted by whole pixels, which is what
+    FreeType renders there (the outline is hinted before it is moved, and a move by whole
+    pixels moves every coverage value with it): the pixels are Agg's
+    (tests/test_plotting.py). Math text and non-antialiased text go through Agg unchanged.
+    The caches are bounded (`_TEXT_CACHE_MAX` entries each, emptied when full)."""
+    global _CLASSES
+    if _CLASSES is not None:
+        return _CLASSES
+    import math
+
+    from matplotlib.backends.backend_agg import FigureCanvasAgg, RendererAgg, get_hinting_flag
+    from matplotlib.ft2font import RenderMode
+
+    class CachedTextRenderer(RendererAgg):
+        def __init__(self, width, height, dpi):
+            super().__init__(width, height, dpi)
+            self._layouts: dict = {}
+            self._glyphs: dict = {}
+            self._fonts: dict = {}
+
+        def _prepare_font(self, font_prop):
+            key = hash(font_prop)
+            hit = self._fonts.get(key)
+            if hit is None or hit[0] != font_prop:
+                font = super()._prepare_font(font_prop)
+                if len(self._fonts) > _TEXT_CACHE_MAX:
+                    self._fonts.clear()
+                self._fonts[key] = (font_prop.copy(), font)
+                return font
+            font = hit[1]
+            font.clear()
+            font.set_size(font_prop.get_size_in_points(), self.dpi)
+            return font
+
+        def draw_text(self, gc, x, y, s, prop, angle, ismath=False, mtext=None):
+            if ismath or not gc.get_antialiased():
+                return super().draw_text(gc, x, y, s, prop, angle, ismath, mtext)
+            font = self._prepare_font(prop)
+            features = mtext.get_fontfeatures() if mtext is not None else None
+            language = mtext.get_language() if mtext is not None else None
+            size = prop.get_size_in_points()
+            key = (font, size, s, features, language)
+            items = self._layouts.get(key)
+            if items is None:
+                items = [
+                    (it.ft_object, it.glyph_index, it.x, it.y)
+                    for it in font._layout(
+                        s, flags=get_hinting_flag(), features=features, language=language
+                    )
+                ]
+                if len(self._layouts) > _TEXT_CACHE_MAX:
+                    self._layouts.clear()
+                self._layouts[key] = items
+            self._cached_glyphs(gc, x, y, angle, size, items)
+
+        def _cached_glyphs(self, gc, x, y, angle, size, items):
+            """Agg's ``_draw_text_glyphs_and_boxes`` for unslanted glyphs and no boxes, with
+            the glyph bitmaps cached per sub-pixel phase."""
+            cos = math.cos(math.radians(angle))
+            sin = math.sin(math.radians(angle))
+            flags = get_hinting_flag()
+            matrix = None
+            height = self.height
+            draw_image = self._renderer.draw_text_image
+            glyphs = self._glyphs
+            for font, index, dx, dy in items:
+                gx = round(0x40 * (x + dx * cos - dy * sin))
+                gy = round(0x40 * (height - y + dx * sin + dy * cos))
+                key = (font, size, index, angle, gx & 63, gy & 63)
+                hit = glyphs.get(key)
+                if hit is None:
+                    if matrix is None:
+                        matrix = (0x10000 * np.array([[cos, -sin], [sin, cos]])).round()
+                        matrix = matrix.astype(int)
+                    font.set_size(size, self.dpi)
+                    font._set_transform(matrix, [gx & 63, gy & 63])
+                    bitmap = font._render_glyph(index, flags, RenderMode.NORMAL)
+                    hit = (np.array(bitmap.buffer), bitmap.left, bitmap.top)
+                    if len(glyphs) > _TEXT_CACHE_MAX:
+                        glyphs.clear()
+                    glyphs[key] = hit
+                buffer, left, top = hit
+                top += gy >> 6
+                draw_image(buffer, left + (gx >> 6), int(height) - top + buffer.shape[0], 0, gc)
+
+    class CachedTextCanvas(FigureCanvasAgg):
+        def get_renderer(self):
+            w, h = self.get_width_height(physical=True)
+            key = w, h, self.figure.dpi
+            if self._lastKey != key:
+                self.renderer = CachedTextRenderer(w, h, self.figure.dpi)
+                self._lastKey = key
+            return self.renderer
+
+    _CLASSES = (CachedTextRenderer, CachedTextCanvas)
+    return _CLASSES
+
+
+#: Entries of each text cache of a `canvas_figure` renderer before it is emptied.
+_TEXT_CACHE_MAX = 20000
 
 
 def new_figure(
