@@ -144,8 +144,15 @@ def _text_cache_classes() -> tuple[type, type]:
         return _CLASSES
     import math
 
+    import matplotlib
     from matplotlib.backends.backend_agg import FigureCanvasAgg, RendererAgg, get_hinting_flag
-    from matplotlib.ft2font import RenderMode
+    from matplotlib.ft2font import FT2Font, RenderMode
+
+    version = tuple(int(v) for v in matplotlib.__version__.split(".")[:2] if v.isdigit())
+    if version != _TEXT_CACHE_MATPLOTLIB or not hasattr(FT2Font, "_layout"):
+        # the caches reproduce this version's private text path; any other draws as Agg does
+        _CLASSES = (RendererAgg, FigureCanvasAgg)
+        return _CLASSES
 
     class CachedTextRenderer(RendererAgg):
         def __init__(self, width, height, dpi):
@@ -153,6 +160,19 @@ def _text_cache_classes() -> tuple[type, type]:
             self._layouts: dict = {}
             self._glyphs: dict = {}
             self._fonts: dict = {}
+            self._heights: dict = {}
+
+        def _get_font_height_metrics(self, font_prop):
+            """``Text._get_layout``'s font ascent, descent and line gap (its hook for
+            backends), computed as it does, once per font and size instead of per text."""
+            key = hash(font_prop)
+            hit = self._heights.get(key)
+            if hit is None:
+                hit = _font_height_metrics(font_prop, self.dpi)
+                if len(self._heights) > _TEXT_CACHE_MAX:
+                    self._heights.clear()
+                self._heights[key] = hit
+            return hit
 
         def _prepare_font(self, font_prop):
             key = hash(font_prop)
@@ -232,6 +252,28 @@ def _text_cache_classes() -> tuple[type, type]:
     return _CLASSES
 
 
+def _font_height_metrics(font_prop, dpi: float) -> tuple:
+    """(ascent, descent, line gap) in pixels of ``font_prop``'s font at ``dpi`` from its
+    OS/2, else hhea, table (Matplotlib 3.11's ``Text._get_layout``); Nones without them."""
+    from matplotlib.font_manager import fontManager, get_font
+
+    font = get_font(fontManager._find_fonts_by_props(font_prop))
+    for table_name, gap_key, ascent_key, descent_key in (
+        ("OS/2", "sTypoLineGap", "sTypoAscender", "sTypoDescender"),
+        ("hhea", "lineGap", "ascent", "descent"),
+    ):
+        table = font.get_sfnt_table(table_name)
+        if table is None:
+            continue
+        fontsize = font_prop.get_size_in_points()
+        units_per_em = font.get_sfnt_table("head")["unitsPerEm"]
+        scale = 1 / units_per_em * fontsize * dpi / 72
+        return (table[ascent_key] * scale, -table[descent_key] * scale, table[gap_key] * scale)
+    return (None, None, None)
+
+
+#: The Matplotlib version (major, minor) whose Agg text path the caches reproduce.
+_TEXT_CACHE_MATPLOTLIB = (3, 11)
 #: Entries of each text cache of a `canvas_figure` renderer before it is emptied.
 _TEXT_CACHE_MAX = 20000
 
@@ -335,11 +377,44 @@ def _empty(fig: Figure) -> None:
 
 def few_ticks(ax) -> None:
     """At most 8 major ticks on x and 5 on y: enough to read a panel, and each tick costs
-    several artists to create and draw."""
+    several artists to create and draw; the tick-label boxes measured once per draw of each
+    axis (`_measure_ticks_once`)."""
     from matplotlib.ticker import MaxNLocator
 
     ax.xaxis.set_major_locator(MaxNLocator(8))
     ax.yaxis.set_major_locator(MaxNLocator(5))
+    for axis in (ax.xaxis, ax.yaxis):
+        _measure_ticks_once(axis)
+
+
+def _measure_ticks_once(axis) -> None:
+    """Hand the tick-label boxes `Axis.draw` has just measured to the label placement of
+    the same draw, which measures them again (Matplotlib 3.11's ``_update_label_position``
+    asks ``_get_tick_boxes_siblings``, which updates the ticks and measures each label of
+    the axis and of the axes aligned with it: with no `Figure.align_labels`, the axis alone).
+    The same boxes, so the same pixels; any other case (aligned labels, another version, a
+    call outside a draw) is Matplotlib's own."""
+    if _text_cache_classes()[0].__name__ != "CachedTextRenderer":
+        return  # not the Matplotlib version these private methods were read from
+    measure = axis._get_ticklabel_bboxes
+    siblings = type(axis)._get_tick_boxes_siblings
+    last: list = [None]
+
+    def boxes(ticks, renderer):
+        out = measure(ticks, renderer)
+        last[0] = (renderer, out)
+        return out
+
+    def boxes_of_siblings(renderer):
+        memo, last[0] = last[0], None
+        groups = axis.get_figure(root=False)._align_label_groups.get(axis._get_axis_name())
+        if memo is not None and memo[0] is renderer and groups is not None:
+            if list(groups.get_siblings(axis.axes)) == [axis.axes]:
+                return memo[1]
+        return siblings(axis, renderer)
+
+    axis._get_ticklabel_bboxes = boxes
+    axis._get_tick_boxes_siblings = boxes_of_siblings
 
 
 def figure_legend(fig: Figure, handles: list, labels: list[str]) -> None:
