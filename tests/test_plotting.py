@@ -9,6 +9,7 @@ from PIL import Image
 from pdpas_jax.app._plotting import (
     DPI,
     FigurePool,
+    grid,
     new_figure,
     plot_line,
     png_bytes,
@@ -23,7 +24,7 @@ def _draw(fig, axes, k: int) -> None:
         ax.axvspan(5.0, 9.0 + k, color="0.85", lw=0)
         ax.axhline(0.0, color="0.3", lw=0.6)
         ax.set_ylabel(f"panel {i} of figure {k}")
-        ax.grid(True, alpha=0.4)
+        grid(ax)  # kept by the pool from one figure to the next
     if k == 0:
         axes[0, 0].set_title("only the first figure has a title")
     axes[0, 0].set_xlim(t[0], t[-1])

@@ -32,6 +32,7 @@ from ._plotting import (
     canvas_figure,
     few_ticks,
     figure_legend,
+    grid,
     grid_box,
     minmax_indices,
     plot_line,
@@ -208,7 +209,7 @@ def _decorate(ax, ctx: _Context, ylabel: str, shade: bool = False) -> None:
         for i, (a, b) in enumerate(ctx.outages):
             _vspan(ax, a, b, color="0.85", alpha=0.6, lw=0, label="no GPS" if i == 0 else None)
     ax.set_ylabel(ylabel)
-    ax.grid(True, alpha=0.4)
+    grid(ax)
 
 
 def _finish(fig: Figure, axes, title: str, path: Path) -> Path:
@@ -319,7 +320,7 @@ def _position_figure(ctx, solutions, path) -> Path:
     ax_map.set_ylabel("north, m")
     ax_map.set_title("map view (origin: DZ point)", fontsize=10, y=_TITLE_Y)
     ax_map.set_aspect("equal", adjustable="datalim")
-    ax_map.grid(True, alpha=0.4)
+    grid(ax_map)
     return _finish(fig, axes + [ax_map], "Position in the local tangent plane", path)
 
 
@@ -588,5 +589,5 @@ def _plan(fig, ax, path, w, t, traj, events, impact, target, origin) -> Path:
     ax.set_xlabel("east, m")
     ax.set_ylabel("north, m")
     ax.set_aspect("equal", adjustable="datalim")
-    ax.grid(True, alpha=0.4)
+    grid(ax)
     return _finish(fig, [ax], "Plan view of the descent", Path(path))

@@ -39,6 +39,7 @@ __all__ = [
     "FigurePool",
     "shared_pool",
     "few_ticks",
+    "grid",
     "figure_legend",
     "save_figure",
     "png_bytes",
@@ -305,9 +306,10 @@ class FigurePool:
     the figures of one drop share a few layouts (the 4-panel velocity and error figures, the
     3-panel Euler ones, the 3x3 uncertainty ones). `new` hands back the figure of that layout
     emptied of what the previous one drew (its lines, spans, texts, legends, labels and data
-    limits: what `Axes.clear` resets, but the axes, their locators and tick objects are kept),
-    so that the next figure only moves the ticks it already has. The PNG is the one a fresh
-    figure draws (tests/test_report.py compares the pixels).
+    limits: what `Axes.clear` resets, but the axes, their locators and tick objects are kept,
+    and a grid drawn with `grid`, which every figure of the pool draws), so that the next
+    figure only moves the ticks it already has. The PNG is the one a fresh figure draws
+    (tests/test_plotting.py compares the pixels).
     """
 
     def __init__(self) -> None:
@@ -371,8 +373,18 @@ def _empty(fig: Figure) -> None:
         ax.set_title("")
         ax.set_xlabel("")
         ax.set_ylabel("")
-        ax.grid(False)
+        if getattr(ax, "_pdpas_grid", None) is None:
+            ax.grid(False)  # a grid drawn with `grid` stays (every figure of the pool has it)
         ax._request_autoscale_view()
+
+
+def grid(ax, alpha: float = 0.4) -> None:
+    """``ax.grid(True, alpha=alpha)``, once per axes: `FigurePool` keeps it on a pooled axes
+    (a grid's keywords go to every tick of both axes, in each figure again otherwise)."""
+    if getattr(ax, "_pdpas_grid", None) == alpha:
+        return
+    ax.grid(True, alpha=alpha)
+    ax._pdpas_grid = alpha
 
 
 def few_ticks(ax) -> None:
