@@ -89,3 +89,21 @@ def test_cached_text_draws_agg_pixels(tmp_path):
     stock = np.asarray(fig.canvas.buffer_rgba())[..., :3]
     assert np.array_equal(first, stock)
     assert np.array_equal(again, stock)
+
+
+def test_warm_figures_builds_the_pool_and_changes_no_pixel(tmp_path):
+    """`warm_figures` (a process's first-figure costs paid ahead) leaves the shared pool
+    holding every layout, and a figure drawn on a warmed layout is the fresh figure's."""
+    from pdpas_jax.app._figures import warm_figures
+    from pdpas_jax.app._plotting import shared_pool
+
+    pool = shared_pool()
+    warm_figures()
+    assert len(pool._figures) >= 5  # 4 and 3 panels, 3 x 3, position, plan view
+    with pool.lock:
+        fig, axes = pool.new(4)
+        _draw(fig, axes, 1)
+        warmed = _pixels(fig, tmp_path / "warmed.png")
+    fresh_fig, fresh_axes = new_figure(4)
+    _draw(fresh_fig, fresh_axes, 1)
+    assert np.array_equal(warmed, _pixels(fresh_fig, tmp_path / "fresh.png"))

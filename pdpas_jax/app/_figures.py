@@ -41,7 +41,7 @@ from ._plotting import (
 )
 from ._records import FIX_BUCKET
 
-__all__ = ["CAPTIONS", "write_figures", "descent_plan_figure"]
+__all__ = ["CAPTIONS", "write_figures", "descent_plan_figure", "warm_figures"]
 
 _METHOD_COLOURS = {"paper": "tab:blue", "best": "tab:red"}
 _OTHER_COLOURS = ("tab:green", "tab:orange", "tab:cyan", "tab:olive", "tab:pink", "tab:gray")
@@ -79,13 +79,19 @@ _geodetic_to_ned = jax.jit(geodetic_to_ned)  # one program, not ~20 eager operat
 
 
 def _fixes_ned(lat_rad: np.ndarray, lon_rad: np.ndarray, h_m: np.ndarray, origin) -> np.ndarray:
-    """(N, 3) tangent-plane NED of the fixes, m: `geodetic_to_ned` compiled once per
-    `FIX_BUCKET` of fixes (the inputs padded with their last fix), not once per fix count
-    (each count was a new compilation, ~0.15 s CPU, in every campaign drop)."""
+    """(N, 3) tangent-plane NED of the fixes, m: `geodetic_to_ned` compiled once, for
+    `FIX_BUCKET` fixes, and run on each block of `FIX_BUCKET` (the inputs padded with their
+    last fix), not compiled once per fix count or bucket count (each was a new compilation,
+    ~0.2 s CPU, in a fresh process: a 10-minute drop's 3,000 fixes, a target's one point)."""
     n = lat_rad.size
     size = max(FIX_BUCKET, -(-n // FIX_BUCKET) * FIX_BUCKET)
-    pad = [np.pad(x, (0, size - n), mode="edge") for x in (lat_rad, lon_rad, h_m)]
-    return np.asarray(_geodetic_to_ned(*pad, origin))[:n]
+    pad = [np.pad(np.asarray(x, np.float64), (0, size - n), mode="edge")
+           for x in (lat_rad, lon_rad, h_m)]  # fmt: skip
+    blocks = [
+        np.asarray(_geodetic_to_ned(*(x[i : i + FIX_BUCKET] for x in pad), origin))
+        for i in range(0, size, FIX_BUCKET)
+    ]
+    return np.concatenate(blocks)[:n]
 
 
 def _colour(method: str, i: int) -> str:
@@ -567,11 +573,12 @@ def _plan(fig, ax, path, w, t, traj, events, impact, target, origin) -> Path:
                 label="impact")  # fmt: skip
     if target is not None:
         o = (math.radians(origin[0]), math.radians(origin[1]), origin[2])
-        r = np.asarray(
-            _geodetic_to_ned(
-                math.radians(target.lat_deg), math.radians(target.lon_deg), origin[2], o
-            )
-        )
+        r = _fixes_ned(  # the fixes' program (a scalar call would compile another)
+            np.array([math.radians(target.lat_deg)]),
+            np.array([math.radians(target.lon_deg)]),
+            np.array([origin[2]]),
+            o,
+        )[0]
         tn, te_ = float(r[0]), float(r[1])
         ax.plot(te_, tn, marker="+", color="k", ms=14, mew=2, ls="none", label="target")
         az = np.linspace(0.0, 2 * np.pi, 181)
@@ -591,3 +598,43 @@ def _plan(fig, ax, path, w, t, traj, events, impact, target, origin) -> Path:
     ax.set_aspect("equal", adjustable="datalim")
     grid(ax)
     return _finish(fig, [ax], "Plan view of the descent", Path(path))
+
+
+def warm_figures() -> None:
+    """Pay a process's first-figure costs ahead: import Matplotlib, build every layout of the
+    process's figure pool and draw a synthetic two-method drop on each (axes, tick objects,
+    the canvas's renderer, fonts, the glyphs of digits and of the labels), and compile the GPS
+    fixes' geometry for the first `FIX_BUCKET`. The first drop the process writes then draws
+    as the next ones do (the figures are the same: each is drawn on an emptied pooled figure).
+
+    Meant to run while the drop is computed: in a thread of the command (the pool's lock is
+    held while drawing, so a `write_figures` that starts meanwhile waits for it) or in an
+    output worker as it starts. Nothing is left on disk."""
+    import tempfile
+
+    n = 1000
+    t = np.linspace(-2.0, 60.0, n)
+    ramp = np.linspace(0.0, 1.0, n)
+    cols = {
+        "t": t,
+        "n": 400.0 * ramp,
+        "e": -150.0 * ramp**2,
+        "d": -1000.0 + 950.0 * ramp,
+        "vn": np.sin(t),
+        "ve": np.cos(t),
+        "vd": 20.0 - 15.0 * ramp,
+        "roll_deg": 10.0 * np.sin(t),
+        "pitch_deg": 5.0 * np.cos(t),
+        "yaw_deg": (200.0 * ramp) % 360.0 - 180.0,
+    }
+    cols.update({s: 0.5 + ramp for s in SIGMA_COLUMNS.values()})
+    best = pd.DataFrame(cols)
+    other = best.assign(vn=best["vn"] + 0.1, yaw_deg=best["yaw_deg"] - 1.0)
+    series = pd.DataFrame({"t": t, **{q: 0.2 * np.sin(t + k) for k, q in enumerate(QUANTITIES)}})
+    errors = {"paper": {"series": series}, "best": {"series": series}}
+    events = {"first_motion": 0.0, "exit": 5.0, "gps_acquired": 20.0, "impact": 58.0}
+    o = (0.6, -1.2, 100.0)
+    _fixes_ned(np.full(1, o[0]), np.full(1, o[1]), np.full(1, o[2]), o)
+    with tempfile.TemporaryDirectory(prefix="pdpas-warm-") as tmp:
+        write_figures(tmp, {"paper": other, "best": best}, None, events, errors)
+        descent_plan_figure(Path(tmp) / "plan.png", best, events, None, None, (34.0, -117.0, 0.0))
