@@ -45,6 +45,7 @@ import pdpas_jax as pj  # noqa: E402
 from pdpas_jax.app import (  # noqa: E402
     StepLog,
     process_drop,
+    warm_figures,
     write_minimal_outputs,
     write_outputs,
 )
@@ -91,18 +92,25 @@ def _write(result, out: Path, outputs: str) -> tuple[float, float, float]:
     return wall, cpu, next((s["seconds"] for s in log.steps if s["step"] == "figures"), 0.0)
 
 
-def fresh_process(name: str, outputs: str) -> dict:
-    """One write in a new Python process (``--child``): what one ``pdpas process`` pays."""
-    cmd = [sys.executable, __file__, "--child", name, outputs]
+def fresh_process(name: str, outputs: str, warm: bool = False) -> dict:
+    """One write in a new Python process (``--child``): what one ``pdpas process`` pays;
+    ``warm``: after `warm_figures` (timed apart), what it pays when the figures were warmed
+    while the drop computed."""
+    cmd = [sys.executable, __file__, "--child", name, outputs, "warm" if warm else "cold"]
     line = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout.splitlines()[-1]
     return json.loads(line)
 
 
-def _child(name: str, outputs: str) -> None:
+def _child(name: str, outputs: str, warm: str) -> None:
     result = processed(name)
+    row = {}
+    if warm == "warm":
+        c0, t0 = time.process_time(), time.perf_counter()
+        warm_figures()
+        row = {"warm_wall_s": time.perf_counter() - t0, "warm_cpu_s": time.process_time() - c0}
     with tempfile.TemporaryDirectory() as tmp:
         wall, cpu, fig = _write(result, Path(tmp) / "out", outputs)
-    print(json.dumps({"wall_s": wall, "cpu_s": cpu, "figures_s": fig}))
+    print(json.dumps({"wall_s": wall, "cpu_s": cpu, "figures_s": fig, **row}))
 
 
 def time_writes(name: str, result) -> dict:
@@ -141,6 +149,21 @@ def time_writes(name: str, result) -> dict:
         if outputs == "full":
             row["figures_median_s"] = statistics.median(figures_s[1:])
             row["figures_fresh_process_s"] = fresh["figures_s"]
+            warmed = fresh_process(name, outputs, warm=True)
+            print(
+                f"  {name} {outputs}: fresh process after warm_figures (CPU "
+                f"{warmed['warm_cpu_s']:.2f} s, wall {warmed['warm_wall_s']:.2f}): "
+                f"{warmed['wall_s']:.2f} s (CPU {warmed['cpu_s']:.2f})",
+                flush=True,
+            )
+            row.update(
+                {
+                    "warmed_fresh_process_s": warmed["wall_s"],
+                    "warmed_fresh_process_cpu_s": warmed["cpu_s"],
+                    "warm_figures_s": warmed["warm_wall_s"],
+                    "warm_figures_cpu_s": warmed["warm_cpu_s"],
+                }
+            )
     return row
 
 
@@ -148,7 +171,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--label", help="suffix of the results file (e.g. before)")
     ap.add_argument("--drops", nargs="*", default=list(DROPS), choices=list(DROPS))
-    ap.add_argument("--child", nargs=2, metavar=("DROP", "OUTPUTS"), help=argparse.SUPPRESS)
+    ap.add_argument("--child", nargs=3, metavar=("DROP", "OUTPUTS", "WARM"), help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
         _child(*args.child)
@@ -163,6 +186,11 @@ def main() -> None:
         fresh = f"{what}, fresh process"
         targets.append(target(f"{fresh}, CPU", r["fresh_process_cpu_s"], TARGET_S, "s", True))
         targets.append(target(f"{fresh}, wall", r["fresh_process_s"], TARGET_S, "s", True))
+        warmed = f"{what}, fresh process after warm_figures"
+        targets.append(
+            target(f"{warmed}, CPU", r["warmed_fresh_process_cpu_s"], TARGET_S, "s", True)
+        )
+        targets.append(target(f"{warmed}, wall", r["warmed_fresh_process_s"], TARGET_S, "s", True))
     script = __file__ if not args.label else f"bench_outputs_{args.label}.py"
     write_results(
         script,

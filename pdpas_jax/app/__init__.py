@@ -26,6 +26,7 @@ _NAMES: dict[str, tuple[str, str]] = {
     "add_projected_columns": ("_coords", "add_projected_columns"),
     "resolve_target": ("_coords", "resolve_target"),
     "utm_crs": ("_coords", "utm_crs"),
+    "warm_figures": ("_figures", "warm_figures"),
     "impact_point": ("_impact", "impact_point"),
     "impact_statistics": ("_impact", "impact_statistics"),
     "InitialConditions": ("_initial", "InitialConditions"),
