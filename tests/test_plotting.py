@@ -91,6 +91,24 @@ def test_cached_text_draws_agg_pixels(tmp_path):
     assert np.array_equal(again, stock)
 
 
+def test_cached_text_follows_a_changed_font_setting(tmp_path):
+    """A font found through rcParams (the family "sans-serif") is looked up again when that
+    setting changes: the cached canvas then draws what Agg draws with the new font."""
+    import matplotlib
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    fig, axes = new_figure(2)
+    _draw(fig, axes, 0)
+    sans = _pixels(fig, tmp_path / "sans.png")
+    with matplotlib.rc_context({"font.sans-serif": ["DejaVu Serif"]}):
+        serif = _pixels(fig, tmp_path / "serif.png")
+        FigureCanvasAgg(fig)
+        fig.canvas.draw()
+        stock = np.asarray(fig.canvas.buffer_rgba())[..., :3]
+    assert not np.array_equal(sans, serif)
+    assert np.array_equal(serif, stock)
+
+
 def test_warm_figures_builds_the_pool_and_changes_no_pixel(tmp_path):
     """`warm_figures` (a process's first-figure costs paid ahead) leaves the shared pool
     holding every layout, and a figure drawn on a warmed layout is the fresh figure's."""

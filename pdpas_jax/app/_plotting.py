@@ -162,6 +162,7 @@ def _text_cache_classes() -> tuple[type, type]:
             self._glyphs: dict = {}
             self._fonts: dict = {}
             self._heights: dict = {}
+            self._settings = _font_settings()
 
         def _get_font_height_metrics(self, font_prop):
             """``Text._get_layout``'s font ascent, descent and line gap (its hook for
@@ -249,8 +250,25 @@ def _text_cache_classes() -> tuple[type, type]:
                 self._lastKey = key
             return self.renderer
 
+        def draw(self):
+            if self._lastKey is not None and self.renderer._settings != _font_settings():
+                self._lastKey = None  # a font found by family may have changed: new caches
+            super().draw()
+
     _CLASSES = (CachedTextRenderer, CachedTextCanvas)
     return _CLASSES
+
+
+def _font_settings() -> tuple:
+    """The rcParams through which a `FontProperties` finds its font file: a canvas whose
+    renderer was made under other settings makes a new one (checked once per draw; the
+    text metrics Matplotlib caches per renderer go with it)."""
+    import matplotlib
+
+    rc = matplotlib.rcParams
+    keys = ("font.family", "font.sans-serif", "font.serif", "font.monospace", "font.cursive",
+            "font.fantasy", "text.hinting", "text.hinting_factor")  # fmt: skip
+    return tuple(str(rc[k]) for k in keys)
 
 
 def _font_height_metrics(font_prop, dpi: float) -> tuple:
