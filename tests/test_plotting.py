@@ -33,7 +33,7 @@ def _draw(fig, axes, k: int) -> None:
 
 def _pixels(fig, path) -> np.ndarray:
     save_figure(fig, path)
-    return np.asarray(Image.open(io.BytesIO(path.read_bytes())))
+    return np.asarray(Image.open(io.BytesIO(path.read_bytes())).convert("RGB"))
 
 
 def test_pool_draws_what_a_fresh_figure_draws(tmp_path):
@@ -58,8 +58,8 @@ def test_png_bytes_round_trip_opaque_and_transparent():
         if opaque:
             rgba[..., 3] = 255
         img = Image.open(io.BytesIO(png_bytes(rgba, 110)))
-        assert img.mode == ("RGB" if opaque else "RGBA")
-        assert np.array_equal(np.asarray(img), rgba[..., :3] if opaque else rgba)
+        assert img.mode == "RGBA"
+        assert np.array_equal(np.asarray(img), rgba)
         assert img.info["dpi"] == pytest.approx((110, 110), abs=0.01)
 
 

@@ -478,33 +478,34 @@ def save_figure(fig: Figure, path: str | Path) -> Path:
 
 
 def png_bytes(rgba: np.ndarray, dpi: float) -> bytes:
-    """A PNG file of an (H, W, 4) uint8 image: RGB when it is opaque (every figure here),
-    else RGBA; each row with the PNG "up" filter, deflated at zlib level 1, and the
-    resolution in a ``pHYs`` chunk.
+    """A PNG file of an (H, W, 4) uint8 image, RGBA (Agg's buffer as it is), each row with
+    the PNG "up" filter, deflated at zlib level 1, and the resolution in a ``pHYs`` chunk.
 
     Pillow's encoder (what ``savefig`` uses) chooses a filter per row by trying all five;
     on a figure (white, a few thin lines) the "up" filter alone gives as small a file at
-    less than half the time (the rendering dominates either way; the pixels are the same).
+    less than half the time (the pixels are the same). The alpha channel is kept rather
+    than the RGB bytes gathered out of the RGBA buffer: that strided copy cost more than
+    deflating the extra bytes (constant alpha: zero after the filter), 0.47 -> 0.29 s for a
+    drop's 9 figures, for files ~11 % larger.
     """
     h, w = rgba.shape[:2]
-    opaque = bool((rgba[..., 3] == 255).all())
-    px = rgba[..., :3] if opaque else rgba
-    rows = np.ascontiguousarray(px).reshape(h, -1)
-    raw = np.empty((h, rows.shape[1] + 1), np.uint8)
+    rows = np.ascontiguousarray(rgba, dtype=np.uint8).reshape(h, w * 4)
+    raw = np.empty((h, w * 4 + 1), np.uint8)
     raw[:, 0] = 2  # filter "up": each byte minus the one above it (mod 256)
     raw[0, 1:] = rows[0]
     np.subtract(rows[1:], rows[:-1], out=raw[1:, 1:])
     ppm = round(dpi / 0.0254)
 
-    def chunk(tag: bytes, body: bytes) -> bytes:
-        return struct.pack(">I", len(body)) + tag + body + struct.pack(">I", zlib.crc32(tag + body))
+    def chunk(tag: bytes, body) -> list:
+        crc = zlib.crc32(body, zlib.crc32(tag))
+        return [struct.pack(">I", len(body)), tag, body, struct.pack(">I", crc)]
 
     return b"".join(
-        (
+        [
             b"\x89PNG\r\n\x1a\n",
-            chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 2 if opaque else 6, 0, 0, 0)),
-            chunk(b"pHYs", struct.pack(">IIB", ppm, ppm, 1)),
-            chunk(b"IDAT", zlib.compress(raw.tobytes(), 1)),
-            chunk(b"IEND", b""),
-        )
+            *chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 6, 0, 0, 0)),
+            *chunk(b"pHYs", struct.pack(">IIB", ppm, ppm, 1)),
+            *chunk(b"IDAT", zlib.compress(raw, 1)),
+            *chunk(b"IEND", b""),
+        ]
     )
