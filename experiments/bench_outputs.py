@@ -20,7 +20,10 @@ an idle core the two agree); the load average is recorded. The ``figures`` step 
 `write_outputs`) and the sizes of the written files are recorded.
 
 Run: ``nice -n 5 python experiments/bench_outputs.py [--label NAME]`` (writes
-``experiments/results/bench_outputs.json``, or ``bench_outputs_NAME.json``).
+``experiments/results/bench_outputs.json``, or ``bench_outputs_NAME.json``). With
+``--against TREE [--rounds N]`` (TREE: another checkout, e.g. ``git archive main``), the full
+writes of this checkout and of TREE are timed alternately in child processes, N rounds, so
+that both see the same load (``bench_outputs_ab.json``).
 """
 
 import argparse
@@ -45,7 +48,6 @@ import pdpas_jax as pj  # noqa: E402
 from pdpas_jax.app import (  # noqa: E402
     StepLog,
     process_drop,
-    warm_figures,
     write_minimal_outputs,
     write_outputs,
 )
@@ -105,12 +107,61 @@ def _child(name: str, outputs: str, warm: str) -> None:
     result = processed(name)
     row = {}
     if warm == "warm":
+        from pdpas_jax.app import warm_figures
+
         c0, t0 = time.process_time(), time.perf_counter()
         warm_figures()
         row = {"warm_wall_s": time.perf_counter() - t0, "warm_cpu_s": time.process_time() - c0}
     with tempfile.TemporaryDirectory() as tmp:
         wall, cpu, fig = _write(result, Path(tmp) / "out", outputs)
     print(json.dumps({"wall_s": wall, "cpu_s": cpu, "figures_s": fig, **row}))
+
+
+def _child_writes() -> None:
+    """``--child-writes``: one untimed and `REPEATS` timed full writes of each drop, in this
+    process (whatever ``pdpas_jax`` its ``PYTHONPATH`` finds); medians printed as JSON."""
+    out = {"pdpas_jax": pj.__file__}
+    for name in DROPS:
+        result = processed(name)
+        with tempfile.TemporaryDirectory() as tmp:
+            runs = [_write(result, Path(tmp) / f"run{k}", "full") for k in range(REPEATS + 1)]
+        out[name] = {
+            "first_cpu_s": runs[0][1],
+            "median_cpu_s": statistics.median(r[1] for r in runs[1:]),
+            "median_s": statistics.median(r[0] for r in runs[1:]),
+        }
+    print(json.dumps(out))
+
+
+def compare_trees(against: Path, rounds: int) -> None:
+    """``--against TREE``: this checkout's writes and TREE's (another checkout of the package,
+    e.g. main's) timed alternately, ``rounds`` times each, so that both see the same load
+    (on a shared machine the load changes the CPU time too); results in
+    ``bench_outputs_ab.json``."""
+    here = Path(__file__).resolve().parent.parent
+    runs: dict[str, list] = {"this": [], "against": []}
+    for k in range(rounds):
+        for key, tree in (("against", against.resolve()), ("this", here)):
+            env = {**os.environ, "PYTHONPATH": str(tree)}
+            cmd = [sys.executable, __file__, "--child-writes"]
+            proc = subprocess.run(cmd, env=env, check=True, capture_output=True, text=True)
+            row = json.loads(proc.stdout.splitlines()[-1])
+            row["load_1min"] = os.getloadavg()[0]
+            runs[key].append(row)
+            print(f"  round {k + 1} {key} ({row['pdpas_jax']}): " + ", ".join(
+                f"{n} CPU {row[n]['median_cpu_s']:.2f} s" for n in DROPS), flush=True)  # fmt: skip
+    targets = []
+    summary = {}
+    for name in DROPS:
+        this = statistics.median(r[name]["median_cpu_s"] for r in runs["this"])
+        base = statistics.median(r[name]["median_cpu_s"] for r in runs["against"])
+        summary[name] = {"this_cpu_s": this, "against_cpu_s": base, "ratio": this / base}
+        targets.append(target(f"write_outputs {name}, CPU (median of rounds)", this, TARGET_S,
+                              "s", True))  # fmt: skip
+        targets.append(target(f"write_outputs {name}, CPU of {against.name} (same rounds)",
+                              base, TARGET_S, "s", True))  # fmt: skip
+    write_results("bench_outputs_ab.py", targets, summary=summary, runs=runs,
+                  against=str(against))  # fmt: skip
 
 
 def time_writes(name: str, result) -> dict:
@@ -172,9 +223,18 @@ def main() -> None:
     ap.add_argument("--label", help="suffix of the results file (e.g. before)")
     ap.add_argument("--drops", nargs="*", default=list(DROPS), choices=list(DROPS))
     ap.add_argument("--child", nargs=3, metavar=("DROP", "OUTPUTS", "WARM"), help=argparse.SUPPRESS)
+    ap.add_argument("--child-writes", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--against", type=Path, help="another checkout: time both, alternately")
+    ap.add_argument("--rounds", type=int, default=3, help="rounds of --against")
     args = ap.parse_args()
     if args.child:
         _child(*args.child)
+        return
+    if args.child_writes:
+        _child_writes()
+        return
+    if args.against:
+        compare_trees(args.against, args.rounds)
         return
     load_start = os.getloadavg()
     rows = [time_writes(name, processed(name)) for name in args.drops]
