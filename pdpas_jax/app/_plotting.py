@@ -138,8 +138,12 @@ def _text_cache_classes() -> tuple[type, type]:
     point is the bitmap of phase (X mod 64, Y mod 64) shifted by whole pixels, which is what
     FreeType renders there (the outline is hinted before it is moved, and a move by whole
     pixels moves every coverage value with it): the pixels are Agg's
-    (tests/test_plotting.py). Math text and non-antialiased text go through Agg unchanged.
-    The caches are bounded (`_TEXT_CACHE_MAX` entries each, emptied when full)."""
+    (tests/test_plotting.py). It also keeps the font of each `FontProperties` (per thread,
+    as Matplotlib does) and its height metrics (``Text._get_layout``'s hook); a change of
+    the rcParams that find a font gives the canvas a new renderer. Math text and
+    non-antialiased text go through Agg unchanged. The caches are bounded
+    (`_TEXT_CACHE_MAX` entries each, emptied when full). Only on Matplotlib 3.11 (the
+    private text path reproduced here); any other version gets Agg's own classes."""
     global _CLASSES
     if _CLASSES is not None:
         return _CLASSES
@@ -177,7 +181,8 @@ def _text_cache_classes() -> tuple[type, type]:
             return hit
 
         def _prepare_font(self, font_prop):
-            key = hash(font_prop)
+            # per thread, as Matplotlib's get_font: an FT2Font is not shared between threads
+            key = (hash(font_prop), threading.get_ident())
             hit = self._fonts.get(key)
             if hit is None or hit[0] != font_prop:
                 font = super()._prepare_font(font_prop)
