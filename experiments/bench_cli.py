@@ -47,6 +47,9 @@ def pdpas_command() -> list[str]:
 def run_cli(args: list[str], cache: Path | None, stats_file: Path) -> dict:
     """One fresh ``pdpas`` process; wall and CPU seconds, printed steps, compile statistics."""
     env = {**os.environ, "PYTHONPATH": str(REPO), "PDPAS_COMPILE_STATS": str(stats_file)}
+    # An installed package has its bytecode (.pyc): without it every process compiles the
+    # package's ~100 modules from source again (~0.3 s CPU), a cost no user pays.
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
     env["PDPAS_CACHE_DIR"] = str(cache) if cache is not None else "off"
     stats_file.unlink(missing_ok=True)
     load = os.getloadavg()  # the machine's load when the run starts (1, 5, 15 min)
@@ -99,6 +102,8 @@ def run_cli(args: list[str], cache: Path | None, stats_file: Path) -> dict:
         ],
         "slowest_traces": [{"function": k, "count": v[0], "seconds": v[1]} for k, v in slow_trace],
         "retraced_functions": dict(sorted(retraced.items(), key=lambda kv: -kv[1][0])[:15]),
+        # stored executables: [loads, load s, compilations, compile s] per program (wall)
+        "executables": stats.get("per_executable", {}),
         "stderr_tail": p.stderr[-500:] if p.stderr.strip() else "",
     }
 

@@ -239,7 +239,7 @@ def correlated_fix_noise(fixes, correlated_m, correlation_s: float = RECEIVER_CO
     sig = np.asarray(fixes.pos_sigma_m, np.float64)
     sig = sig if sig.ndim == 2 else np.repeat(sig[:, None], 3, axis=1)
     sig = np.sqrt(np.square(sig) + (mult - 1.0) * c2[None, :])
-    return fixes._replace(pos_sigma_m=jnp.asarray(sig))
+    return fixes._replace(pos_sigma_m=jax.device_put(sig))  # jnp.asarray: a program per shape
 
 
 def gate_failed(fixes, rejected) -> bool:

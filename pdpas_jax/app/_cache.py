@@ -303,11 +303,12 @@ def _listen() -> None:
 
 
 def _dump_statistics(path: Path) -> None:
-    from ._executables import executable_counts
+    from ._executables import executable_counts, executable_timing
 
     try:
         stats = asdict(cache_statistics())
         stats["executables"] = executable_counts()  # whole programs loaded without tracing
+        stats["per_executable"] = executable_timing()  # [loads, s, compilations, s] per name
         path.write_text(json.dumps(stats, indent=1))
     except OSError:
         pass

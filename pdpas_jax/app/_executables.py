@@ -48,6 +48,7 @@ _module_files: dict[str, tuple[Path, bytes]] | None = None
 _kernels_ready = False
 _counts = {"loaded": 0, "compiled": 0, "memory": 0}
 _seconds = {"load": 0.0, "compile": 0.0}  # wall seconds loading / compiling executables
+_per_program: dict[str, list] = {}  # name -> [loads, load s, compilations, compile s]
 
 
 def source_hash() -> str:
@@ -263,7 +264,7 @@ def call(name: str, jitted, *args, **static):
         try:
             t0 = time.perf_counter()
             compiled = _load(path)
-            _seconds["load"] += time.perf_counter() - t0
+            _tally(name, 0, time.perf_counter() - t0)
             out = jax.block_until_ready(compiled(*args))  # errors surface here, not later
             _counts["loaded"] += 1
         except Exception as e:  # truncated, corrupt or foreign entry: compile instead
@@ -281,7 +282,7 @@ def call(name: str, jitted, *args, **static):
     t0 = time.perf_counter()
     with _persistent_cache_bypassed():
         compiled = jitted.lower(*args, **static).compile()
-    _seconds["compile"] += time.perf_counter() - t0
+    _tally(name, 2, time.perf_counter() - t0)
     _counts["compiled"] += 1
     try:
         _store(path, compiled)
@@ -290,6 +291,18 @@ def call(name: str, jitted, *args, **static):
     with _lock:
         _loaded[key] = compiled
     return compiled(*args)
+
+
+def _tally(name: str, slot: int, seconds: float) -> None:
+    _seconds["load" if slot == 0 else "compile"] += seconds
+    entry = _per_program.setdefault(name, [0, 0.0, 0, 0.0])
+    entry[slot] += 1
+    entry[slot + 1] += seconds
+
+
+def executable_timing() -> dict:
+    """This process's ``{name: [loads, load s, compilations, compile s]}`` (wall seconds)."""
+    return {k: list(v) for k, v in _per_program.items()}
 
 
 def executable_counts() -> dict:
@@ -308,6 +321,7 @@ __all__ = [
     "call",
     "executable_counts",
     "executable_seconds",
+    "executable_timing",
     "module_source_hash",
     "program_key",
     "program_source_hash",

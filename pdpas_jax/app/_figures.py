@@ -24,6 +24,7 @@ if TYPE_CHECKING:  # imported where a figure is made (see `_plotting`)
     from matplotlib.figure import Figure
 
 from .._core.earth import geodetic_to_ned
+from . import _executables
 from ._analysis import QUANTITIES, SIGMA_COLUMNS
 from ._html import finite as _finite
 from ._plotting import EVENT_STYLES as _EVENTS
@@ -84,7 +85,10 @@ def _fixes_ned(lat_rad: np.ndarray, lon_rad: np.ndarray, h_m: np.ndarray, origin
     n = lat_rad.size
     size = max(FIX_BUCKET, -(-n // FIX_BUCKET) * FIX_BUCKET)
     pad = [np.pad(x, (0, size - n), mode="edge") for x in (lat_rad, lon_rad, h_m)]
-    return np.asarray(_geodetic_to_ned(*pad, origin))[:n]
+    # a stored executable (cli2, issue 14): a warm process neither traces nor lowers it
+    origin = tuple(np.float64(x) for x in origin)
+    r = _executables.call("figures_fixes_ned", _geodetic_to_ned, *pad, origin)
+    return np.asarray(r)[:n]
 
 
 def _colour(method: str, i: int) -> str:

@@ -90,7 +90,8 @@ def aircraft_initial_conditions(
         "vel_m_s": np.asarray(ic.velocity_sigma_m_s).tolist(),
         "att_rad": np.asarray(ic.rpy_sigma).tolist(),
     }
-    state = ic.state._replace(t=jnp.float64(t0))
+    # device_put: jnp.float64 of a Python float is an eager program (traced, lowered, loaded)
+    state = ic.state._replace(t=jax.device_put(np.float64(t0)))
     runin = cal.runin_antenna(
         drop, t_bus, window_s=RUNIN_WINDOW_S, bus_position_sigma_m=BUS_POSITION_SIGMA_M
     )

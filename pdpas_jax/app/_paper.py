@@ -4,6 +4,7 @@ aircraft initial conditions, Euler-IC re-fits to the GPS velocity every 5 s afte
 from __future__ import annotations
 
 import time
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -13,12 +14,13 @@ import calibration as cal
 
 from .._core.earth import geodetic_to_ned, ned_to_geodetic
 from .._core.imu import SensorErrors
-from .._core.mechanize import _strapdown_jit, auto_block_size, validate_inputs
+from .._core.mechanize import _strapdown_jit, auto_block_size, strapdown, validate_inputs
 from .._core.rotation import dcm_from_rpy, rpy_from_quat
-from .._core.state import Imu
+from .._core.state import Imu, NavState
 from .._data.drop import Drop
 from .._data.fixes import fixes_from_drop, origin_of
 from .._estimation.events import Events
+from .._estimation.gps import tangent_fixes
 from . import _executables
 from ._initial import InitialConditions
 from ._records import Solution, _state_at, pad_imu, trim
@@ -34,10 +36,6 @@ def _euler_config():
 
 
 _EULER_CONFIG = None
-
-# The window fit, jitted once; called through the stored executables (_executables), so a warm
-# process neither traces nor lowers it (the first re-fit of a run otherwise costs seconds).
-_solve_euler_jit = jax.jit(cal.solve_euler_ic, static_argnames=("config",))
 
 
 def mechanize(initial, imu, errors):
@@ -59,13 +57,70 @@ def mechanize(initial, imu, errors):
     )
 
 
-@jax.jit
 def _position_reset(lat_rad, lon_rad, h_m, q_nb, lever_arm_b, origin):
     """The IMU's geodetic position under a GPS fix: the antenna's fix carried back along the
-    lever arm (attitude ``q_nb``). One program (not ~40 eager operations per Euler window)."""
+    lever arm (attitude ``q_nb``)."""
     r_fix = geodetic_to_ned(lat_rad, lon_rad, h_m, origin)
     C_nb = dcm_from_rpy(rpy_from_quat(q_nb))
     return ned_to_geodetic(r_fix - C_nb @ lever_arm_b, origin)
+
+
+class _WindowFit(NamedTuple):
+    """What one window's program returns (host copies are taken once, together)."""
+
+    fitted: jax.Array  # () bool: the window had >= 3 fixes and was re-fitted
+    rpy: jax.Array  # (3,) rad, fitted roll, pitch, yaw (the unfitted start's when not fitted)
+    rpy_sigma: jax.Array  # (3,) rad, their posterior sigma
+    yaw_observable: jax.Array  # () bool
+    rms: jax.Array  # () m/s, RMS of the velocity residuals
+    run: NavState  # (N,) the INS re-run over the window from the (fitted) start
+
+
+def _refit_window(state, window, fixes, errors, lever_arm_b, prior_sigma, origin, *, config,
+                  block_size):  # fmt: skip
+    """One Euler-IC window as ONE program: the position reset to the window's first fix, the
+    fit (``calibration.solve_euler_ic``) and the INS re-run over the window from the fitted
+    start. Windows with fewer than 3 fixes are not fitted (``lax.cond``: the fit does not run)
+    and the INS runs on from ``state``. A warm process pays one executable call per window,
+    not a dozen small programs, host transfers and eager operations (issue 14: <= 50 ms)."""
+    present = jnp.isfinite(fixes.t)
+    first = jnp.argmax(present)  # the first finite fix (padding is at the end)
+    t0 = jnp.asarray(window.t[0], jnp.float64)
+
+    def fitted(state):
+        lat, lon, h = _position_reset(
+            fixes.lat_rad[first], fixes.lon_rad[first], fixes.h_m[first], state.q_nb,
+            lever_arm_b, origin,
+        )  # fmt: skip
+        guess = state._replace(lat_rad=lat, lon_rad=lon, h_m=h, t=t0)
+        problem = cal.EulerProblem(
+            guess, window, errors, tangent_fixes(fixes, None), lever_arm_b, prior_sigma
+        )
+        fit = cal.solve_euler_ic(problem, config)
+        return fit.initial, fit.rpy, fit.uncertainty.sigma[:3], fit.yaw_observable, fit.rms
+
+    def unfitted(state):
+        nan3 = jnp.full(3, jnp.nan, jnp.float64)
+        return (
+            state._replace(t=t0),
+            nan3,
+            nan3,
+            jnp.asarray(False),
+            jnp.full((), jnp.nan, jnp.float64),
+        )
+
+    ok = jnp.sum(present) >= 3
+    start, rpy, sigma, yaw_ok, rms = jax.lax.cond(ok, fitted, unfitted, state)
+    run = strapdown(
+        start, window, errors, backward=False, method="parallel", block_size=block_size,
+        iterations=3,
+    )  # fmt: skip
+    return _WindowFit(ok, rpy, sigma, yaw_ok, rms, run)
+
+
+# The window's program, jitted once (static: the fit's configuration and the INS block); run
+# through the stored executables, so a warm process neither traces nor lowers it.
+_refit_window_jit = jax.jit(_refit_window, static_argnames=("config", "block_size"))
 
 
 def run_paper(
@@ -99,47 +154,34 @@ def run_paper(
     starts = range(k_a, min(k_stop, t.size - 1) - width + 1, width)
     n_fix = int(np.ceil(EULER_WINDOW_S * 10.0)) + 2  # padded fix count
     origin = origin_of(drop)
+    origin_j = tuple(np.float64(x) for x in origin)
+    prior = np.concatenate([np.deg2rad([5.0, 5.0, 10.0]), [5.0, 5.0, 5.0]])  # rad, m/s
+    # the whole record was validated by the forward run: its windows are valid
+    block = auto_block_size(float(np.median(np.diff(t))))
     t0, load0 = time.perf_counter(), _executables.executable_seconds()
     state = _state_at(traj, k_a)
     pieces = [jax.tree.map(lambda x: x[:k_a], traj)]  # trim gives host arrays
     for k in starts:
         window = jax.tree.map(lambda x, k=k: x[k : k + width + 1], imu)
-        tw = np.asarray(window.t)
+        tw = window.t
         fixes = fixes_from_drop(drop, tw[0], tw[-1], size=n_fix)
-        # fixes.weight in NumPy (a JAX operation is one more program to load per process)
-        if int(np.isfinite(np.asarray(fixes.t)).sum()) >= 3:
-            # Position update: the window's first fix, carried from the antenna to the IMU.
-            first = int(np.flatnonzero(np.isfinite(np.asarray(fixes.t)))[0])
-            llh = [np.asarray(x)[first] for x in (fixes.lat_rad, fixes.lon_rad, fixes.h_m)]
-            lat, lon, h = _executables.call(
-                "paper_position_reset", _position_reset, *llh, state.q_nb, lever, origin
-            )
-            guess = state._replace(lat_rad=lat, lon_rad=lon, h_m=h)
-            problem = cal.euler_problem(
-                guess,
-                window,
-                fixes,
-                errors=errors,
-                lever_arm_b=lever,
-                prior_sigma_rpy_deg=(5.0, 5.0, 10.0),
-                prior_sigma_v_m_s=(5.0, 5.0, 5.0),
-            )
-            # cal.fit_euler_ic's validated problem and compiled solve, as one stored program
-            fit = _executables.call("euler_ic", _solve_euler_jit, problem, config=_EULER_CONFIG)
-            state = fit.initial
+        out = _executables.call(
+            "paper_refit_window", _refit_window_jit, state, window, fixes, errors, lever,
+            prior, origin_j, config=_EULER_CONFIG, block_size=block,
+        )  # fmt: skip
+        out = jax.device_get(out)  # one transfer of everything the loop reads
+        if out.fitted:
             fits.append(
                 {
                     "t": float(tw[0]),
-                    "rpy_deg": np.rad2deg(np.asarray(fit.rpy)).tolist(),
-                    "rpy_sigma_deg": np.rad2deg(np.asarray(fit.uncertainty.sigma[:3])).tolist(),
-                    "yaw_observable": bool(fit.yaw_observable),
-                    "residual_rms_m_s": float(fit.rms),
+                    "rpy_deg": np.rad2deg(out.rpy).tolist(),
+                    "rpy_sigma_deg": np.rad2deg(out.rpy_sigma).tolist(),
+                    "yaw_observable": bool(out.yaw_observable),
+                    "residual_rms_m_s": float(out.rms),
                 }
             )
-        run = mechanize(state, window, errors)
-        run = jax.tree.map(np.asarray, run)
-        pieces.append(jax.tree.map(lambda x: x[:-1], run))
-        state = _state_at(run, -1)
+        pieces.append(jax.tree.map(lambda x: x[:-1], out.run))
+        state = _state_at(out.run, -1)
     k_end = k_a + len(starts) * width
     # The tail padded to the forward INS's length: the same program (one executable fewer to
     # load per run); a forward run is causal, so the padding changes none of the tail's samples

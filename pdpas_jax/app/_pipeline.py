@@ -76,6 +76,11 @@ def _frame_geometry(lat, lon, h, q_nb, origin):
     return geodetic_to_ned(lat, lon, h, origin), rpy_from_quat(q_nb)
 
 
+# the initial attitude's Euler angles for summary.json: one stored program, not the ~14 eager
+# operations of rpy_from_quat traced, lowered and loaded in every process
+_rpy_jit = jax.jit(rpy_from_quat)
+
+
 def trajectory_frame(sol: Solution, drop: Drop) -> pd.DataFrame:
     """The contract's ``trajectory.csv`` columns (times on the drop's clock)."""
     nav = sol.nav
@@ -211,7 +216,9 @@ def finish_drop(drop: Drop, prep: Prepared, solutions: dict, log: StepLog) -> Pr
         "initial_conditions": {
             **state_record(ic, drop.epoch),
             "sigma": ic.sigma,
-            "rpy_deg": np.rad2deg(np.asarray(rpy_from_quat(ic.state.q_nb))).tolist(),
+            "rpy_deg": np.rad2deg(
+                np.asarray(_executables.call("ic_rpy", _rpy_jit, np.asarray(ic.state.q_nb)))
+            ).tolist(),
         },
         "stationary_calibration": prep.stationary,
         "methods": {
