@@ -34,6 +34,9 @@ def walk(x0, steps, *, scale):
 
 walk_jit = jax.jit(walk, static_argnames=("scale",))
 steps = jnp.linspace(0.0, 1.0, 257)
+started = None
+if sys.argv[2:] == ["ahead"]:  # compiled in the background from stand-ins of the same shapes
+    started = _executables.compile_ahead("walk", walk_jit, jnp.float64(0.0), steps * 0, scale=0.5)
 last, xs = _executables.call("walk", walk_jit, jnp.float64(0.3), steps, scale=0.5)
 again = _executables.call("walk", walk_jit, jnp.float64(0.3), steps, scale=0.5)
 traces = cache_statistics().per_trace.get("walk", [0])[0]
@@ -41,17 +44,17 @@ plain = walk_jit(jnp.float64(0.3), steps, scale=0.5)
 print(json.dumps({
     "last": float(last), "sum": float(xs.sum()), "again": float(again[0]),
     "plain_equal": bool((plain[1] == xs).all()),
-    "walk_traces": traces,
+    "walk_traces": traces, "started": started,
     "counts": _executables.executable_counts(),
 }))
 """
 
 
-def run(root: Path) -> tuple[dict, str]:
+def run(root: Path, *extra: str) -> tuple[dict, str]:
     env = {k: v for k, v in os.environ.items() if k != "PDPAS_CACHE_DIR"}
     env["PYTHONPATH"] = str(REPO)
     p = subprocess.run(
-        [sys.executable, "-c", SCRIPT, str(root)],
+        [sys.executable, "-c", SCRIPT, str(root), *extra],
         capture_output=True,
         text=True,
         env=env,
@@ -65,14 +68,14 @@ def test_second_process_loads_without_tracing_and_corruption_recompiles(tmp_path
     root = tmp_path / "cache"
     first, err = run(root)
     assert "CacheWarning" not in err
-    assert first["counts"] == {"loaded": 0, "compiled": 1, "memory": 1}
+    assert first["counts"] == {"loaded": 0, "compiled": 1, "memory": 1, "ahead": 0}
     assert first["plain_equal"] and first["again"] == first["last"]
     entries = sorted(root.glob("*/executables/walk-*-exe"))
     assert len(entries) == 1
 
     second, err = run(root)
     assert "CacheWarning" not in err
-    assert second["counts"] == {"loaded": 1, "compiled": 0, "memory": 1}
+    assert second["counts"] == {"loaded": 1, "compiled": 0, "memory": 1, "ahead": 0}
     assert first["walk_traces"] == 1
     assert second["walk_traces"] == 0  # the stored program runs without being traced
     assert second["last"] == first["last"] and second["sum"] == first["sum"]
@@ -81,11 +84,21 @@ def test_second_process_loads_without_tracing_and_corruption_recompiles(tmp_path
     entries[0].write_bytes(entries[0].read_bytes()[:100])  # truncated
     third, err = run(root)
     assert err.count("CacheWarning") == 1 and "cannot load" in err
-    assert third["counts"] == {"loaded": 0, "compiled": 1, "memory": 1}
+    assert third["counts"] == {"loaded": 0, "compiled": 1, "memory": 1, "ahead": 0}
     assert third["last"] == first["last"] and third["sum"] == first["sum"]
 
     fourth, err = run(root)  # repaired
     assert "CacheWarning" not in err and fourth["counts"]["loaded"] == 1
+
+
+def test_program_compiled_ahead_is_the_one_the_call_runs(tmp_path):
+    # compile_ahead (a first run's background compilation) from stand-in values of the same
+    # shapes: the call waits for it, compiles nothing itself, and gives the plain result
+    first, err = run(tmp_path / "cache", "ahead")
+    assert "CacheWarning" not in err
+    assert first["counts"] == {"loaded": 0, "compiled": 1, "memory": 2, "ahead": 1}
+    assert first["started"] and first["walk_traces"] == 1 and first["plain_equal"]
+    assert first["again"] == first["last"]
 
 
 def test_key_depends_only_on_the_programs_source_closure(monkeypatch):

@@ -42,11 +42,12 @@ _SUFFIX = "-exe"
 
 _lock = threading.Lock()
 _loaded: dict[str, object] = {}  # key -> jax.stages.Compiled (this process)
+_ahead: dict[str, threading.Thread] = {}  # key -> its background compilation (compile_ahead)
 _source_hash: str | None = None
 _module_hashes: dict[str, str] = {}
 _module_files: dict[str, tuple[Path, bytes]] | None = None
 _kernels_ready = False
-_counts = {"loaded": 0, "compiled": 0, "memory": 0}
+_counts = {"loaded": 0, "compiled": 0, "memory": 0, "ahead": 0}
 _seconds = {"load": 0.0, "compile": 0.0}  # wall seconds loading / compiling executables
 _per_program: dict[str, list] = {}  # name -> [loads, load s, compilations, compile s]
 
@@ -221,15 +222,22 @@ def _store(path: Path, compiled) -> None:
     _atomic_write(path, pickle.dumps((payload, in_tree, out_tree), protocol=5))
 
 
+_bypass = {"depth": 0, "saved": None}  # nested / concurrent bypasses (a background compile)
+
+
 @contextlib.contextmanager
 def _persistent_cache_bypassed():
     """Compile without JAX's persistent cache (its private switch; JAX decides once per process
-    whether the cache is used, so the public config flag cannot turn it off for one call)."""
+    whether the cache is used, so the public config flag cannot turn it off for one call).
+    Counted: with a background compilation (:func:`compile_ahead`) running, the first to enter
+    saves the switch and the last to leave restores it."""
     try:
         from jax._src import compilation_cache as cc
 
         with cc._cache_initialized_mutex:
-            saved = (cc._cache_checked, cc._cache_used)
+            if _bypass["depth"] == 0:
+                _bypass["saved"] = (cc._cache_checked, cc._cache_used)
+            _bypass["depth"] += 1
             cc._cache_checked, cc._cache_used = True, False
     except (ImportError, AttributeError):
         yield
@@ -238,7 +246,9 @@ def _persistent_cache_bypassed():
         yield
     finally:
         with cc._cache_initialized_mutex:
-            cc._cache_checked, cc._cache_used = saved
+            _bypass["depth"] -= 1
+            if _bypass["depth"] == 0:
+                cc._cache_checked, cc._cache_used = _bypass["saved"]
 
 
 def call(name: str, jitted, *args, **static):
@@ -254,6 +264,11 @@ def call(name: str, jitted, *args, **static):
     if folder is None:
         return jitted(*args, **static)
     key = program_key(name, args, static, jitted)
+    with _lock:
+        ahead = _ahead.pop(key, None)
+    if ahead is not None:  # compiled in the background for these shapes: wait for it
+        ahead.join()
+        _counts["ahead"] += 1
     with _lock:
         compiled = _loaded.get(key)
     if compiled is not None:
@@ -275,6 +290,10 @@ def call(name: str, jitted, *args, **static):
             with _lock:
                 _loaded[key] = compiled
             return out
+    return _compile_and_store(name, key, path, jitted, args, static)(*args)
+
+
+def _compile_and_store(name: str, key: str, path: Path, jitted, args, static):
     # Compiled afresh, not taken from the persistent compilation cache: an XLA:CPU executable
     # that was itself loaded from a serialized entry does not serialize completely (loading
     # it again fails with "Function ... not found"). This costs one full compilation after
@@ -290,7 +309,39 @@ def call(name: str, jitted, *args, **static):
         _report("executable-store", f"cannot store {path.name} ({e}); not saved")
     with _lock:
         _loaded[key] = compiled
-    return compiled(*args)
+    return compiled
+
+
+def compile_ahead(name: str, jitted, *args, **static) -> bool:
+    """Start compiling the program of :func:`call` for ``args``' shapes in a background
+    thread, when no stored executable exists yet (a first run): the later :func:`call` with
+    arguments of the same key waits for it instead of compiling. ``args`` may be any values
+    of the right shapes and dtypes (only their shapes are traced). XLA compiles on the other
+    core while the caller goes on (tracing holds the GIL, the compilation does not); a key
+    that does not match the later call costs the wasted compilation, never a wrong result.
+
+    Returns:
+        Whether a compilation was started (False: cache off, already stored or loaded).
+    """
+    folder = _folder()
+    if folder is None:
+        return False
+    key = program_key(name, args, static, jitted)
+    path = folder / f"{name}-{key}{_SUFFIX}"
+    with _lock:
+        if key in _loaded or key in _ahead or path.exists():
+            return False
+
+        def work():
+            try:
+                _compile_and_store(name, key, path, jitted, args, static)
+            except Exception:  # the later call compiles it (and raises what is wrong)
+                pass
+
+        thread = threading.Thread(target=work, name=f"pdpas-compile-{name}", daemon=True)
+        _ahead[key] = thread
+    thread.start()
+    return True
 
 
 def _tally(name: str, slot: int, seconds: float) -> None:
@@ -306,7 +357,8 @@ def executable_timing() -> dict:
 
 
 def executable_counts() -> dict:
-    """This process's ``{"loaded", "compiled", "memory"}`` calls through :func:`call`."""
+    """This process's ``{"loaded", "compiled", "memory", "ahead"}`` calls through :func:`call`
+    (``ahead``: calls that found their program compiled by :func:`compile_ahead`)."""
     return dict(_counts)
 
 
@@ -319,6 +371,7 @@ def executable_seconds() -> float:
 __all__ = [
     "CacheWarning",
     "call",
+    "compile_ahead",
     "executable_counts",
     "executable_seconds",
     "executable_timing",

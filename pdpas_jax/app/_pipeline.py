@@ -34,8 +34,10 @@ the filter estimates them in flight.
 from __future__ import annotations
 
 import argparse
+import os
 import time
 from collections.abc import Callable
+from functools import partial
 from pathlib import Path
 
 import jax
@@ -43,21 +45,30 @@ import numpy as np
 import pandas as pd
 
 from .._core.earth import geodetic_to_ned
+from .._core.imu import SensorErrors
 from .._core.rotation import rpy_from_quat
+from .._core.state import NavState
 from .._data.drop import Drop
 from .._data.fixes import imu_from_drop, origin_of
 from .._data.gaps import bridge_gaps
 from .._data.io import load_drop, write_solution
 from .._estimation.events import Events
+from .._estimation.multirate import max_decimation
 from .._estimation.noise_id import CONSUMER_MEMS_DEFAULT
 from . import _executables
 from ._analysis import error_analysis
-from ._best import run_best, run_best_flight
+from ._best import (
+    BEST_DECIMATION,
+    _filter_and_smooth_jit,
+    best_inputs,
+    run_best,
+    run_best_flight,
+)
 from ._figures import write_figures
 from ._fit import run_fit
 from ._flight import flight_noise, gap_mask
 from ._geojson import track_geojson
-from ._initial import state_record
+from ._initial import InitialConditions, state_record
 from ._memory import check_memory
 from ._paper import run_paper
 from ._paths import OutputSet, retarget_report
@@ -152,7 +163,13 @@ def process_drop(
         drop, noise_info = log.run(
             "noise model from the record", flight_noise, drop, imu_from_drop(drop)
         )
-    prep = prepare_drop(drop, log, yaw0_rad=yaw0_rad, calibration=unit)
+    ahead = None
+    if (
+        "best" in methods and unit is None and not gaps and drop.settings.kind == "drop"
+        and os.environ.get(COMPILE_AHEAD_ENV, "").strip().lower() in ("1", "on", "true", "yes")
+    ):  # fmt: skip
+        ahead = partial(_compile_best_ahead, drop)
+    prep = prepare_drop(drop, log, yaw0_rad=yaw0_rad, calibration=unit, on_events=ahead)
     if gaps or noise_info is not None:
         flight = dict(prep.flight or {})
         if noise_info is not None:
@@ -176,6 +193,38 @@ def process_drop(
         else:
             raise ValueError(f"unknown method {m!r}")
     return finish_drop(drop, prep, solutions, log)
+
+
+# Opt-in (``PDPAS_COMPILE_AHEAD=1``): measured on the shared 2-core machine (load 6-8, two
+# fresh-cache runs each way) it saved no wall time and cost 2-7 s more CPU (two XLA
+# compilations at once); it is meant for a first run on a machine with idle cores.
+COMPILE_AHEAD_ENV = "PDPAS_COMPILE_AHEAD"
+
+
+def _compile_best_ahead(drop: Drop, imu, events: Events) -> None:
+    """On a first run (no stored executable yet), start compiling the best method's filter and
+    smoother in the background while the stationary calibration and the initial conditions run
+    (their fits compile on one core, this on the other): its inputs' shapes are known once the
+    IMU and the events are, only their values wait for the initial conditions. The stand-in
+    initial conditions below have the real ones' shapes and dtypes; if they ever differ, the
+    key differs and :func:`run_best` compiles as before (the result never depends on this)."""
+    # device_put (no eager JAX programs: a warm run pays for this stand-in, too)
+    put = jax.device_put
+    state = NavState(
+        put(np.float64(0.0)), put(np.array([1.0, 0.0, 0.0, 0.0])), put(np.zeros(3)),
+        *(put(np.float64(0.0)) for _ in range(3)),
+    )  # fmt: skip
+    one3 = np.ones(3)
+    ic = InitialConditions(state, {"pos_m": one3, "vel_m_s": one3, "att_rad": one3}, "")
+    errors = SensorErrors(*(put(np.zeros(3)) for _ in range(4)), put(np.zeros((3, 3))),
+                          put(np.zeros((3, 3))))  # fmt: skip
+    bias_sigma = (one3, one3)
+    inp = best_inputs(drop, imu, ic, errors, bias_sigma, events)
+    args = (inp.initial, inp.cov0, inp.imu, inp.fixes, inp.noise, inp.lever, inp.errors)
+    dec = max_decimation(np.asarray(inp.imu.t)[: inp.n], inp.fixes.t, BEST_DECIMATION)
+    _executables.compile_ahead(
+        "best_filter_and_smooth", _filter_and_smooth_jit, *args, gate=True, decimation=dec
+    )
 
 
 def finish_drop(drop: Drop, prep: Prepared, solutions: dict, log: StepLog) -> ProcessResult:

@@ -62,6 +62,7 @@ def prepare_drop(
     *,
     yaw0_rad: float = 0.0,
     calibration: UnitCalibration | None = None,
+    on_events=None,
 ) -> Prepared:
     """Steps 2-5 of the chain: IMU increments, events, stationary biases, initial conditions.
 
@@ -70,7 +71,9 @@ def prepare_drop(
     drop's IMU unit (``pdpas process --calibration``; ``_unit`` steps 1-3: increments
     corrected, biases and bias priors, the best method's sensor priors); its noise figures
     (step 4) are the caller's to put in the settings first (``_unit.with_unit_noise``, as
-    ``process_drop`` and ``process_campaign`` do)."""
+    ``process_drop`` and ``process_campaign`` do). ``on_events(imu, events)``: called with the
+    sliced IMU and the events before the stationary calibration (``process_drop`` starts the
+    best method's compilation there on a first run)."""
     s = drop.settings
     if s.kind == "flight":
         prep = prepare_flight(drop, log, yaw0_rad=yaw0_rad, calibration=calibration)
@@ -90,6 +93,8 @@ def prepare_drop(
     )
     t_start = max(float(t_all[0]), s.first_motion - PRE_ROLL_S)
     imu = slice_imu(imu_all, t_start)
+    if on_events is not None:
+        on_events(imu, events)
     start = start_state(drop, imu_all, float(np.asarray(imu.t)[0]), log)
     prep = Prepared(events, start.errors, start.bias_sigma, start.stationary, imu, start.ic)
     if calibration is not None:
