@@ -8,7 +8,9 @@ user), then runs ``--warm`` more times on it. Recorded per run: wall time, CPU t
 (user + system; on a shared machine the wall time also counts waiting for a core), the step
 timings the command prints, and the compilation statistics the cache module collects
 (``PDPAS_COMPILE_STATS``: programs compiled or loaded, cache hits, seconds of tracing, lowering
-and XLA compilation, per program).
+and XLA compilation, per program; the stored executables' load and compile seconds, per
+program). The children write and read their bytecode (``PYTHONDONTWRITEBYTECODE`` is dropped
+for them), as an installed package does.
 
 Run: ``python experiments/bench_cli.py`` (``--quick``: process and --compare only, one warm
 run). Writes ``experiments/results/bench_cli.json``.

@@ -96,6 +96,23 @@ def test_summary_reports_events_steps_and_errors(processed, sim):
     assert len(fitted["value"]) == 3 and all(s > 0 for s in fitted["sigma"])
 
 
+def test_paper_refits_match_the_truth_attitude(processed, sim):
+    # each Euler-IC window is one compiled program (position reset, fit, INS re-run): its
+    # fitted roll and pitch at the window start against the simulator's truth there
+    _, out = processed
+    fits = json.loads((out / "summary.json").read_text())["methods"]["paper"]["fitted"]
+    fits = fits["euler_fits"]
+    assert fits
+    truth = sim.drop.truth
+    for fit in fits:
+        t = fit["t"]
+        for k, axis in enumerate(("roll_deg", "pitch_deg")):
+            true = np.interp(t, truth["t"].to_numpy(), truth[axis].to_numpy())
+            assert abs(fit["rpy_deg"][k] - true) < 1.0, (t, axis)
+            assert 0.0 < fit["rpy_sigma_deg"][k] < 1.0
+        assert fit["residual_rms_m_s"] < 0.3
+
+
 def test_best_beats_the_paper_before_gps(processed):
     _, out = processed
     summary = json.loads((out / "summary.json").read_text())

@@ -219,7 +219,10 @@ def _compile_best_ahead(drop: Drop, imu, events: Events) -> None:
     errors = SensorErrors(*(put(np.zeros(3)) for _ in range(4)), put(np.zeros((3, 3))),
                           put(np.zeros((3, 3))))  # fmt: skip
     bias_sigma = (one3, one3)
-    inp = best_inputs(drop, imu, ic, errors, bias_sigma, events)
+    try:
+        inp = best_inputs(drop, imu, ic, errors, bias_sigma, events)
+    except Exception:  # an input problem: run_best reports it, with the real inputs
+        return
     args = (inp.initial, inp.cov0, inp.imu, inp.fixes, inp.noise, inp.lever, inp.errors)
     dec = max_decimation(np.asarray(inp.imu.t)[: inp.n], inp.fixes.t, BEST_DECIMATION)
     _executables.compile_ahead(
