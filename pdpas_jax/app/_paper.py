@@ -42,8 +42,9 @@ def mechanize(initial, imu, errors):
     """``pdpas_jax.mechanize`` (validated, parallel, default block) through the stored
     executables: the same compiled program, without tracing it in a warm process."""
     validate_inputs(initial, imu)
-    block_size = auto_block_size(float(np.median(np.diff(np.asarray(imu.t)))))
-    initial = initial._replace(t=jnp.asarray(imu.t[0], jnp.float64))
+    t = np.asarray(imu.t, np.float64)  # host copy: imu.t[0] of a device array is two programs
+    block_size = auto_block_size(float(np.median(np.diff(t))))
+    initial = initial._replace(t=jax.device_put(t[0]))
     return _executables.call(
         "strapdown",
         _strapdown_jit,
