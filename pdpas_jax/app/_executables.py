@@ -49,6 +49,7 @@ _module_files: dict[str, tuple[Path, bytes]] | None = None
 _kernels_ready = False
 _counts = {"loaded": 0, "compiled": 0, "memory": 0, "ahead": 0}
 _seconds = {"load": 0.0, "compile": 0.0}  # wall seconds loading / compiling executables
+_cpu = {"load": 0.0, "compile": 0.0}  # CPU seconds of the same (the process, all threads)
 _per_program: dict[str, list] = {}  # name -> [loads, load s, compilations, compile s]
 
 
@@ -277,9 +278,9 @@ def call(name: str, jitted, *args, **static):
     path = folder / f"{name}-{key}{_SUFFIX}"
     if path.exists():
         try:
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             compiled = _load(path)
-            _tally(name, 0, time.perf_counter() - t0)
+            _tally(name, 0, time.perf_counter() - t0, time.process_time() - c0)
             out = jax.block_until_ready(compiled(*args))  # errors surface here, not later
             _counts["loaded"] += 1
         except Exception as e:  # truncated, corrupt or foreign entry: compile instead
@@ -298,10 +299,10 @@ def _compile_and_store(name: str, key: str, path: Path, jitted, args, static):
     # that was itself loaded from a serialized entry does not serialize completely (loading
     # it again fails with "Function ... not found"). This costs one full compilation after
     # an edit of the package, which a new set of entries needs anyway.
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     with _persistent_cache_bypassed():
         compiled = jitted.lower(*args, **static).compile()
-    _tally(name, 2, time.perf_counter() - t0)
+    _tally(name, 2, time.perf_counter() - t0, time.process_time() - c0)
     _counts["compiled"] += 1
     try:
         _store(path, compiled)
@@ -344,8 +345,9 @@ def compile_ahead(name: str, jitted, *args, **static) -> bool:
     return True
 
 
-def _tally(name: str, slot: int, seconds: float) -> None:
+def _tally(name: str, slot: int, seconds: float, cpu: float) -> None:
     _seconds["load" if slot == 0 else "compile"] += seconds
+    _cpu["load" if slot == 0 else "compile"] += cpu
     entry = _per_program.setdefault(name, [0, 0.0, 0, 0.0])
     entry[slot] += 1
     entry[slot + 1] += seconds
@@ -362,10 +364,11 @@ def executable_counts() -> dict:
     return dict(_counts)
 
 
-def executable_seconds() -> float:
-    """Wall seconds this process spent loading stored executables and compiling new ones
-    (a one-time cost per program and process, not a cost of the call)."""
-    return _seconds["load"] + _seconds["compile"]
+def executable_seconds(cpu: bool = False) -> float:
+    """Wall seconds (``cpu``: CPU seconds) this process spent loading stored executables and
+    compiling new ones (a one-time cost per program and process, not a cost of the call)."""
+    d = _cpu if cpu else _seconds
+    return d["load"] + d["compile"]
 
 
 __all__ = [

@@ -160,6 +160,7 @@ def run_paper(
     # the whole record was validated by the forward run: its windows are valid
     block = auto_block_size(float(np.median(np.diff(t))))
     t0, load0 = time.perf_counter(), _executables.executable_seconds()
+    c0, load0_cpu = time.process_time(), _executables.executable_seconds(cpu=True)
     state = _state_at(traj, k_a)
     pieces = [jax.tree.map(lambda x: x[:k_a], traj)]  # trim gives host arrays
     for k in starts:
@@ -194,11 +195,15 @@ def run_paper(
     # a re-fit, once they are loaded, takes milliseconds.
     load_s = _executables.executable_seconds() - load0
     fit_s = time.perf_counter() - t0 - load_s
-    for step, seconds in (
-        ("paper: re-fit programs loaded or compiled", load_s),
-        (f"paper: Euler-IC re-fits ({len(fits)})", fit_s),
+    load_cpu = _executables.executable_seconds(cpu=True) - load0_cpu
+    fit_cpu = time.process_time() - c0 - load_cpu
+    for step, seconds, cpu in (
+        ("paper: re-fit programs loaded or compiled", load_s, load_cpu),
+        (f"paper: Euler-IC re-fits ({len(fits)})", fit_s, fit_cpu),
     ):
-        log.steps.append({"step": step, "seconds": round(seconds, 4)})
+        log.steps.append(
+            {"step": step, "seconds": round(seconds, 4), "cpu_seconds": round(cpu, 4)}
+        )
         if log.progress:
             log.progress(f"  {step:<46s} {seconds:7.2f} s")
     return Solution("paper", traj, None, {"euler_fits": fits}, {})
