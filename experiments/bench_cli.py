@@ -8,7 +8,9 @@ user), then runs ``--warm`` more times on it. Recorded per run: wall time, CPU t
 (user + system; on a shared machine the wall time also counts waiting for a core), the step
 timings the command prints, and the compilation statistics the cache module collects
 (``PDPAS_COMPILE_STATS``: programs compiled or loaded, cache hits, seconds of tracing, lowering
-and XLA compilation, per program).
+and XLA compilation, per program; the stored executables' load and compile seconds, per
+program). The children write and read their bytecode (``PYTHONDONTWRITEBYTECODE`` is dropped
+for them), as an installed package does.
 
 Run: ``python experiments/bench_cli.py`` (``--quick``: process and --compare only, one warm
 run). Writes ``experiments/results/bench_cli.json``.
@@ -47,6 +49,9 @@ def pdpas_command() -> list[str]:
 def run_cli(args: list[str], cache: Path | None, stats_file: Path) -> dict:
     """One fresh ``pdpas`` process; wall and CPU seconds, printed steps, compile statistics."""
     env = {**os.environ, "PYTHONPATH": str(REPO), "PDPAS_COMPILE_STATS": str(stats_file)}
+    # An installed package has its bytecode (.pyc): without it every process compiles the
+    # package's ~100 modules from source again (~0.3 s CPU), a cost no user pays.
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
     env["PDPAS_CACHE_DIR"] = str(cache) if cache is not None else "off"
     stats_file.unlink(missing_ok=True)
     load = os.getloadavg()  # the machine's load when the run starts (1, 5, 15 min)
@@ -99,6 +104,8 @@ def run_cli(args: list[str], cache: Path | None, stats_file: Path) -> dict:
         ],
         "slowest_traces": [{"function": k, "count": v[0], "seconds": v[1]} for k, v in slow_trace],
         "retraced_functions": dict(sorted(retraced.items(), key=lambda kv: -kv[1][0])[:15]),
+        # stored executables: [loads, load s, compilations, compile s] per program (wall)
+        "executables": stats.get("per_executable", {}),
         "stderr_tail": p.stderr[-500:] if p.stderr.strip() else "",
     }
 

@@ -24,6 +24,7 @@ if TYPE_CHECKING:  # imported where a figure is made (see `_plotting`)
     from matplotlib.figure import Figure
 
 from .._core.earth import geodetic_to_ned
+from . import _executables
 from ._analysis import QUANTITIES, SIGMA_COLUMNS
 from ._html import finite as _finite
 from ._plotting import EVENT_STYLES as _EVENTS
@@ -87,8 +88,17 @@ def _fixes_ned(lat_rad: np.ndarray, lon_rad: np.ndarray, h_m: np.ndarray, origin
     size = max(FIX_BUCKET, -(-n // FIX_BUCKET) * FIX_BUCKET)
     pad = [np.pad(np.asarray(x, np.float64), (0, size - n), mode="edge")
            for x in (lat_rad, lon_rad, h_m)]  # fmt: skip
+    # a stored executable (issue 14): a warm process neither traces nor lowers it
+    origin = tuple(np.float64(x) for x in origin)
     blocks = [
-        np.asarray(_geodetic_to_ned(*(x[i : i + FIX_BUCKET] for x in pad), origin))
+        np.asarray(
+            _executables.call(
+                "figures_fixes_ned",
+                _geodetic_to_ned,
+                *(x[i : i + FIX_BUCKET] for x in pad),
+                origin,
+            )
+        )
         for i in range(0, size, FIX_BUCKET)
     ]
     return np.concatenate(blocks)[:n]
