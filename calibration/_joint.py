@@ -94,9 +94,9 @@ class JointPriors(NamedTuple):
     lever_arm_sigma: Array  # (3,) m
     position_bias_sigma: Array  # (3,) m, NED
     gyro_level: Array  # (3,) rad/s, mean of every gyro coefficient
-    gyro_level_sigma: Array  # (3,) rad/s
+    gyro_level_sigma: Array  # (K, 3) rad/s, per coefficient (inf: not tied)
     accel_level: Array  # (3,) m/s^2
-    accel_level_sigma: Array  # (3,) m/s^2
+    accel_level_sigma: Array  # (K, 3) m/s^2
     gyro_step_sigma: Array  # (3,) rad/s between consecutive knots
     accel_step_sigma: Array  # (3,) m/s^2 between consecutive knots
     gyro_scale_sigma: Array  # (3,)
@@ -297,8 +297,9 @@ def _prior_residuals(p: JointParams, problem: JointProblem, cols: Columns) -> Ar
 def _prior_sigma_vector(problem: JointProblem, cols: Columns) -> Array:
     """Prior sigma per parameter (for the observability scale): inf where there is none."""
     pr, K = problem.priors, cols.n_coef
-    level_g = jnp.tile(pr.gyro_level_sigma, K)
-    level_a = jnp.tile(pr.accel_level_sigma, K)
+    # the unit scale of every coefficient: its level's sigma where the spline starts
+    level_g = jnp.broadcast_to(pr.gyro_level_sigma[0], (K, 3)).reshape(-1)
+    level_a = jnp.broadcast_to(pr.accel_level_sigma[0], (K, 3)).reshape(-1)
     parts = [pr.rpy_sigma, pr.v_sigma]
     if cols.anchor is not None:
         parts.append(pr.anchor_sigma)
@@ -478,6 +479,15 @@ class PriorSpec:
     (``_spline.step_sigma``); ``*_correlation_time_s`` refine it where known; the random-walk
     densities add to it. ``*_level`` with ``*_level_sigma`` tie every coefficient to a constant
     bias (e.g. the stationary calibration's, rad/s and m/s^2); the default has no level prior.
+    ``level_time_s``: when the levels were read (s, the clock of ``imu.t``; e.g. the middle
+    of a stationary span before the flight). ``None`` ties every coefficient to its level (a
+    bias wandering about a known mean). A time ties only the first coefficient, with the
+    level's sigma grown by the splines' own random walk (the smoothness prior's step variance
+    per knot spacing, white-noise term excluded) from that time to the spline's start: the
+    bias as measured then, and drifting since as the steps say. Tying all ``K`` coefficients
+    to one reading counts it ``K`` times: it held the mean bias of a whole drop to the
+    level's sigma over sqrt(K) (a consumer MEMS, ~6 deg/h), while a bias read on the ground
+    a minute before first motion had drifted 80-200 deg/h from it by exit.
     """
 
     rpy_sigma_deg: tuple = (5.0, 5.0, 10.0)
@@ -497,6 +507,7 @@ class PriorSpec:
     accel_random_walk_m_s_h_rt_h: float | None = None
     gyro_level: tuple = (0.0, 0.0, 0.0)
     gyro_level_sigma: tuple = (np.inf, np.inf, np.inf)
+    level_time_s: float | None = None
     accel_level: tuple = (0.0, 0.0, 0.0)
     accel_level_sigma: tuple = (np.inf, np.inf, np.inf)
     gyro_scale_sigma: float = 0.01
@@ -578,6 +589,21 @@ def joint_problem(
             "bias splines need a smoothness prior: give the gyro and accelerometer bias "
             "instability (drop.toml [imu] or PriorSpec)"
         )
+    lag_s = None if priors.level_time_s is None else max(float(t[0]) - priors.level_time_s, 0.0)
+    g_level_sigma = _level_sigmas(
+        priors.gyro_level_sigma, K, lag_s, knot_spacing_s,
+        step_sigma(knot_spacing_s,
+                   bias_instability=None if gyro_bi is None else gyro_bi * DEG / 3600.0,
+                   correlation_time_s=priors.gyro_correlation_time_s,
+                   random_walk=None if gyro_rw is None else gyro_rw * DEG / 3600.0 / 60.0),
+    )  # fmt: skip
+    a_level_sigma = _level_sigmas(
+        priors.accel_level_sigma, K, lag_s, knot_spacing_s,
+        step_sigma(knot_spacing_s,
+                   bias_instability=None if accel_bi is None else accel_bi * 1e-3 * _G0,
+                   correlation_time_s=priors.accel_correlation_time_s,
+                   random_walk=None if accel_rw is None else accel_rw / 3600.0 / 60.0),
+    )  # fmt: skip
     t_mid = np.concatenate([t[:1], 0.5 * (t[1:] + t[:-1])])
     if coef0 is None:
         level = np.concatenate([priors.gyro_level, priors.accel_level])
@@ -615,9 +641,9 @@ def joint_problem(
         put(priors.lever_arm_sigma_m),
         put(priors.position_bias_sigma_m),
         put(priors.gyro_level),
-        put(priors.gyro_level_sigma),
+        put(g_level_sigma),
         put(priors.accel_level),
-        put(priors.accel_level_sigma),
+        put(a_level_sigma),
         put(g_step),
         put(a_step),
         put(np.full(3, float(priors.gyro_scale_sigma))),
@@ -636,6 +662,20 @@ def joint_problem(
         pr,
         put(origin),
     )
+
+
+def _level_sigmas(sigma, K: int, lag_s: float | None, spacing_s: float, walk_step) -> np.ndarray:
+    """(K, 3) level sigma per coefficient (:class:`PriorSpec` ``level_time_s``): every row
+    ``sigma`` (``lag_s`` None), else the first row ``sigma`` grown by ``lag_s`` seconds of the
+    random walk whose step over ``spacing_s`` has sigma ``walk_step`` and the others inf."""
+    sig = np.broadcast_to(np.asarray(sigma, np.float64), (3,))
+    if lag_s is None:
+        return np.tile(sig, (K, 1))
+    step = np.asarray(walk_step, np.float64)
+    walk_var = np.where(np.isfinite(step), step**2, 0.0) * (lag_s / spacing_s)
+    out = np.full((K, 3), np.inf)
+    out[0] = np.sqrt(sig**2 + walk_var)
+    return out
 
 
 @partial(jax.jit, static_argnames=("n_coef",))

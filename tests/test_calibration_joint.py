@@ -157,3 +157,32 @@ def test_exact_gradient_polish_moves_the_fit_by_a_small_fraction_of_sigma():
     cols = _joint.columns(CFG, prob.coef0.shape[0])
     shift = np.abs(np.asarray(_joint.pack(polished.params, cols) - _joint.pack(base.params, cols)))
     assert np.all(shift < 0.1 * np.asarray(base.uncertainty.sigma))
+
+
+def test_level_time_ties_only_the_first_coefficient_with_the_walk_since_the_level():
+    """``PriorSpec.level_time_s``: one tie of the spline's first coefficient, its sigma the
+    level's grown by the splines' random walk (steps without the white term) over the time
+    from the level to the start; without it every coefficient is tied at the level's sigma."""
+    t = 100.0 + 0.01 * np.arange(4001)  # 40 s at 100 Hz: K = 10 knots at 5 s
+    imu = pj.Imu(jnp.asarray(t), jnp.zeros((t.size, 3)), jnp.zeros((t.size, 3)))
+    init = pj.NavState(jnp.asarray(t[0]), jnp.array([1.0, 0.0, 0.0, 0.0]), jnp.zeros(3),
+                       jnp.asarray(0.6), jnp.asarray(0.2), jnp.asarray(500.0))  # fmt: skip
+    fixes = pj.GpsFixes(t=jnp.asarray(t[::100]), lat_rad=jnp.full(41, 0.6),
+                        lon_rad=jnp.full(41, 0.2), h_m=jnp.full(41, 500.0),
+                        v_n=jnp.zeros((41, 3)), pos_sigma_m=jnp.ones(41),
+                        vel_sigma_m_s=jnp.full(41, 0.05))  # fmt: skip
+    kw = dict(gyro_bias_instability_deg_h=20.0, accel_bias_instability_mg=0.3,
+              gyro_level_sigma=(1e-4, 1e-4, 1e-4), accel_level_sigma=(3e-3, 3e-3, 3e-3))
+    origin = np.array([0.6, 0.2, 500.0])
+    every = cal.joint_problem(init, imu, fixes, origin=origin, knot_spacing_s=5.0,
+                              priors=cal.PriorSpec(**kw)).priors  # fmt: skip
+    K = every.gyro_level_sigma.shape[0]
+    assert K > 4 and np.allclose(every.gyro_level_sigma, 1e-4)
+    once = cal.joint_problem(init, imu, fixes, origin=origin, knot_spacing_s=5.0,
+                             priors=cal.PriorSpec(**kw, level_time_s=40.0)).priors  # fmt: skip
+    g = np.asarray(once.gyro_level_sigma)
+    assert np.all(np.isinf(g[1:])) and np.all(np.isinf(np.asarray(once.accel_level_sigma)[1:]))
+    walk = 20.0 * np.pi / 180 / 3600  # rad/s per 5 s step (instability, no correlation time)
+    np.testing.assert_allclose(g[0], np.sqrt(1e-4**2 + walk**2 * 60.0 / 5.0), rtol=1e-12)
+    a = np.asarray(once.accel_level_sigma)[0]
+    np.testing.assert_allclose(a, np.sqrt(3e-3**2 + (0.3e-3 * 9.80665) ** 2 * 12.0), rtol=1e-12)

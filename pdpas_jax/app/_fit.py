@@ -12,8 +12,11 @@ positions from GPS acquisition after exit to impact:
   taken from the whole run-in (the bus and the pre-exit re-broadcast fixes blended,
   :func:`runin_anchor`), the offset's prior the run-in fit's (``calibration.fit_load_station``)
   with the antenna's own uncertainty folded in (:func:`start_priors`): the best method's start;
-* cubic B-spline biases on all six channels, knots every :data:`KNOT_SPACING_S`, tied to the
-  stationary span's biases (their sigmas) and smoothed by the IMU specification;
+* cubic B-spline biases on all six channels, knots every :data:`KNOT_SPACING_S`, smoothed by
+  the IMU specification, the first coefficient tied to the stationary span's biases (their
+  sigmas grown by the splines' walk from the span to the start: a consumer MEMS drifts
+  80-200 deg/h between a ground span and exit; every knot tied to them held the whole drop's
+  mean bias to a few deg/h, and the fit put the rest into the outage's position);
 * scale factors and the six misalignments of each triad (the datasheet class's sigmas, also
   after ``--calibration`` removed the unit's own: the unit's residual sigmas are not passed on);
 * the GPS lever arm (drop.toml's prior, 0.1 m) and a constant GPS position offset, its prior
@@ -169,6 +172,10 @@ def fit_problem(drop: Drop, prep: Prepared, events: Events) -> tuple[cal.JointPr
         gyro_level_sigma=tuple(g_sig),
         accel_level=tuple(np.asarray(prep.errors.accel_bias, np.float64)),
         accel_level_sigma=tuple(a_sig),
+        # The levels were read on the stationary span (often on the ground, a minute or more
+        # before first motion): tied once, at the spline's start, with the splines' own walk
+        # since the span (``PriorSpec.level_time_s``), not as K readings of every knot.
+        level_time_s=None if s.stationary is None else 0.5 * (s.stationary[0] + s.stationary[1]),
         gyro_scale_sigma=float(prior.gyro_scale),
         accel_scale_sigma=float(prior.accel_scale),
         gyro_misalign_sigma_rad=float(prior.gyro_misalign_rad),
