@@ -172,7 +172,7 @@ def test_level_time_ties_only_the_first_coefficient_with_the_walk_since_the_leve
                         v_n=jnp.zeros((41, 3)), pos_sigma_m=jnp.ones(41),
                         vel_sigma_m_s=jnp.full(41, 0.05))  # fmt: skip
     kw = dict(gyro_bias_instability_deg_h=20.0, accel_bias_instability_mg=0.3,
-              gyro_level_sigma=(1e-4, 1e-4, 1e-4), accel_level_sigma=(3e-3, 3e-3, 3e-3))  # fmt: skip
+              gyro_level_sigma=(1e-4,) * 3, accel_level_sigma=(3e-3,) * 3)  # fmt: skip
     origin = np.array([0.6, 0.2, 500.0])
     every = cal.joint_problem(init, imu, fixes, origin=origin, knot_spacing_s=5.0,
                               priors=cal.PriorSpec(**kw)).priors  # fmt: skip
