@@ -95,7 +95,7 @@ from jax import Array
 from .._core.imu import SensorErrors
 from .._core.rotation import dcm_from_quat, skew
 from .._core.state import Imu, NavState
-from .._core.strapdown import _step_forward, step_inputs
+from .._core.strapdown import StepInputs, _step_forward
 from .error_dynamics import (
     ACCEL_BIAS,
     ATT,
@@ -347,46 +347,58 @@ def _inject(nav: NavState, b_g, b_a, sensor, dx: Array, n: int):
 # ------------------------------------------------------------------------- the filter
 
 
-def _correct(x: Array, bias: Array, dt, M_inv: Array, scale: Array, mis: Array) -> Array:
-    x0 = M_inv @ (x - bias * dt)
-    return x0 - scale * x0 - jnp.cross(mis, x0)
-
-
-def _nominal_step(carry, s: StepData, p: MRParams, n: int):
-    nav, b_g, b_a, sensor, a_prev, u_prev, has_prev, t0, acc, acc_w = carry
-    dt = jnp.where(s.valid, s.t - nav.t, 1.0)
-    t_end = jnp.where(s.valid, s.t, nav.t + 1.0)
-    a = _correct(s.dtheta_b, b_g, dt, p.gyro_matrix_inv, sensor[0:3], sensor[6:9])
-    u = _correct(s.dv_b, b_a, dt, p.accel_matrix_inv, sensor[3:6], sensor[9:12])
-    a_p = jnp.where(has_prev, a_prev, a)
-    u_p = jnp.where(has_prev, u_prev, u)
-    zero3 = jnp.zeros(3)
-    window = Imu(
-        jnp.stack([nav.t - dt, nav.t, t_end]),
-        jnp.stack([zero3, a_p, a]),
-        jnp.stack([zero3, u_p, u]),
-    )
-    inp = jax.tree.map(lambda x: x[1], step_inputs(window))
+def _mechanize_step(nav: NavState, x):
+    """The inner loop's only sequential work: one mechanization step (invalid: no change)."""
+    inp, valid = x
     pred = _step_forward(nav, inp)
-    C = dcm_from_quat(nav.q_nb)
-    dt_eff = jnp.where(s.valid, dt, 0.0)
-    tau = nav.t + 0.5 * dt - t0
-    z = _inputs_u(C, a / dt, u / dt, n) * dt_eff
-    new_nav = jax.tree.map(lambda x, y: jnp.where(s.valid, x, y), pred, nav)
-    new = (
-        new_nav,
-        b_g,
-        b_a,
-        sensor,
-        jnp.where(s.valid, a, a_prev),
-        jnp.where(s.valid, u, u_prev),
-        has_prev | s.valid,
-        t0,
-        acc + z,
-        acc_w + z * tau,
-    )
-    out = (new_nav, nav.v_n, C, a / dt, dcm_from_quat(pred.q_nb))
-    return new, out
+    new = jax.tree.map(lambda a, b: jnp.where(valid, a, b), pred, nav)
+    return new, new
+
+
+def _nominal_steps(state: "MRState", steps: StepData, n: int):
+    """The nominal over one epoch's ``K`` steps and the sums of ``F``'s inputs.
+
+    The biases and sensor-error estimates are constant within the epoch, so the corrected
+    increments, their coning and sculling terms, and (after the loop, from the attitudes at
+    the steps' starts) the inputs ``u`` of ``F`` and their sums are vector operations over the
+    ``K`` steps; only the mechanization step itself runs in the inner ``lax.scan`` (the same
+    ``_step_forward``, so the same nominal as one step at a time)."""
+    p, nav0 = state.params, state.nav
+    valid = steps.valid
+    t_start = jnp.concatenate([nav0.t[None], steps.t[:-1]])
+    dt = jnp.where(valid, steps.t - t_start, 1.0)
+    sensor = state.sensor
+
+    def correct(x, bias, M_inv, scale, mis):
+        x0 = (x - bias * dt[:, None]) @ M_inv.T
+        return x0 - scale * x0 - jnp.cross(mis, x0)
+
+    a = correct(steps.dtheta_b, state.gyro_bias, p.gyro_matrix_inv, sensor[0:3], sensor[6:9])
+    u = correct(steps.dv_b, state.accel_bias, p.accel_matrix_inv, sensor[3:6], sensor[9:12])
+    a_p = jnp.concatenate([jnp.where(state.has_prev, state.dtheta_prev, a[0])[None], a[:-1]])
+    u_p = jnp.concatenate([jnp.where(state.has_prev, state.dv_prev, u[0])[None], u[:-1]])
+    phi = a + jnp.cross(a_p, a) / 12.0
+    dv = u + 0.5 * jnp.cross(a, u) + (jnp.cross(a_p, u) + jnp.cross(u_p, a)) / 12.0
+    t_end = jnp.where(valid, steps.t, t_start + 1.0)
+    inp = StepInputs(t_end - dt, t_end, dt, phi, dv)
+    _, navs = jax.lax.scan(_mechanize_step, nav0, (inp, valid))
+    # Per step: the nominal at its start, its corrected rate and specific force.
+    first = lambda x0, xs: jnp.concatenate([x0[None], xs[:-1]])  # noqa: E731
+    q_start = first(nav0.q_nb, navs.q_nb)
+    v_start = first(nav0.v_n, navs.v_n)
+    C = jax.vmap(dcm_from_quat)(q_start)
+    w_b, f_b = a / dt[:, None], u / dt[:, None]
+    dt_eff = jnp.where(valid, dt, 0.0)
+    tau = first(nav0.t, navs.t) + 0.5 * dt - nav0.t
+    z = jax.vmap(partial(_inputs_u, n=n))(C, w_b, f_b) * dt_eff[:, None]
+    acc, acc_w = jnp.sum(z, axis=0), jnp.sum(z * tau[:, None], axis=0)
+    # The carried increments of the last valid step (coning and sculling of the next).
+    last = jnp.max(jnp.where(valid, jnp.arange(valid.shape[0]), -1))
+    any_valid = last >= 0
+    a_last = jnp.where(any_valid, a[jnp.maximum(last, 0)], state.dtheta_prev)
+    u_last = jnp.where(any_valid, u[jnp.maximum(last, 0)], state.dv_prev)
+    has_prev = state.has_prev | any_valid
+    return navs, v_start, w_b, acc, acc_w, (a_last, u_last, has_prev)
 
 
 def _fix_measurement(s: StepData, pred: NavState, v_start, C_pred, w_b, dt, lever):
@@ -413,22 +425,8 @@ def _epoch(state: MRState, xs, n: int):
     the epoch's steps and their extra process variance ((K, n) or None)."""
     steps, extra = xs
     p = state.params
-    nu = _n_u(n)
-    carry = (
-        state.nav,
-        state.gyro_bias,
-        state.accel_bias,
-        state.sensor,
-        state.dtheta_prev,
-        state.dv_prev,
-        state.has_prev,
-        state.nav.t,
-        jnp.zeros(nu),
-        jnp.zeros(nu),
-    )
-    body = partial(_nominal_step, p=p, n=n)
-    carry, (navs, v_start, C_start, w_b, C_pred) = jax.lax.scan(body, carry, steps)
-    nav_end, _, _, _, a_last, u_last, has_prev, _, acc, acc_w = carry
+    navs, v_start, w_b, acc, acc_w, (a_last, u_last, has_prev) = _nominal_steps(state, steps, n)
+    nav_end = jax.tree.map(lambda x: x[-1], navs)
     T = jnp.sum(
         jnp.where(steps.valid, steps.t - jnp.concatenate([state.nav.t[None], steps.t[:-1]]), 0.0)
     )
@@ -441,8 +439,9 @@ def _epoch(state: MRState, xs, n: int):
     nav_f = jax.tree.map(lambda x: x[jf], navs)
     t_before = jnp.where(jf > 0, steps.t[jf - 1], state.nav.t)
     dt_f = jnp.where(s_f.valid, s_f.t - t_before, 1.0)
+    C_f = dcm_from_quat(nav_f.q_nb)
     y, sig, active = _fix_measurement(
-        s_f._replace(has_fix=has_fix), nav_f, v_start[jf], C_pred[jf], w_b[jf], dt_f, p.lever_arm_b
+        s_f._replace(has_fix=has_fix), nav_f, v_start[jf], C_f, w_b[jf], dt_f, p.lever_arm_b
     )
     e = EpochData(
         lat=state.nav.lat_rad,
@@ -453,7 +452,7 @@ def _epoch(state: MRState, xs, n: int):
         acc=acc,
         acc_w=acc_w,
         has_fix=has_fix,
-        fix_C=C_pred[jf],
+        fix_C=C_f,
         fix_w=w_b[jf],
         fix_lat=nav_f.lat_rad,
         fix_lag=nav_end.t - nav_f.t,
