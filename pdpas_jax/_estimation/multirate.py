@@ -309,21 +309,33 @@ class Blocks(NamedTuple):
     y: Array  # (2, 3)
 
 
-def _epoch_cov(P: Array, e: EpochData, p: MRParams, n: int):
-    """One epoch's covariance step and (if a fix) its update: ``(P_post, dx, info, blocks,
-    Phi, P_pred)``."""
+def _epoch_model(e: EpochData, p: MRParams, n: int, rows: bool = True):
+    """What an epoch's covariance step needs that does not depend on the covariance:
+    ``(Phi, Q_half, H)`` (vectorisable over epochs: the smoother computes a chunk's at once).
+    ``rows=False``: ``H`` as a function, evaluated only in an epoch with a fix (the filter)."""
     Phi, F_mean = _transition(e, p.noise, n)
     Q_half = (0.5 * e.T) * _process_noise(e.C0, p, n)
     Q_half = Q_half + 0.5 * jnp.diag(jnp.broadcast_to(e.q_extra, (n,)))
+    H = partial(_fix_rows, e, F_mean, p.lever_arm_b, n)
+    return Phi, Q_half, H() if rows else H
+
+
+def _epoch_step(P: Array, e: EpochData, model, p: MRParams, n: int):
+    """One epoch's covariance step and (if a fix) its update from its ``_epoch_model``:
+    ``(P_post, dx, info, blocks, P_pred)``."""
+    Phi, Q_half, H = model
     P_pred = _sym(Phi @ (P + Q_half) @ Phi.T + Q_half)
 
     def fix():
-        H = _fix_rows(e, F_mean, p.lever_arm_b, n)
-        update = partial(_masked_update, gate_chi2=p.gate_chi2)
-        (P_post, dx), (info, blk) = jax.lax.scan(
-            update, (P_pred, jnp.zeros(n)), (e.y, H, e.sigma, e.active)
-        )
-        return P_post, dx, info, Blocks(*blk)
+        H_ = H() if callable(H) else H
+        carry, out = (P_pred, jnp.zeros(n)), []
+        for b in range(2):  # position, then velocity (unrolled: no inner loop)
+            carry, o = _masked_update(
+                carry, (e.y[b], H_[b], e.sigma[b], e.active[b]), gate_chi2=p.gate_chi2
+            )
+            out.append(o)
+        (info, blk) = jax.tree.map(lambda *x: jnp.stack(x), *out)
+        return carry[0], carry[1], info, Blocks(*blk)
 
     def no_fix():
         z2 = jnp.zeros(2, bool)
@@ -334,7 +346,15 @@ def _epoch_cov(P: Array, e: EpochData, p: MRParams, n: int):
         return P_pred, jnp.zeros(n), info, blk
 
     P_post, dx, info, blk = jax.lax.cond(e.has_fix, fix, no_fix)
-    return P_post, dx, info, blk, Phi, P_pred
+    return P_post, dx, info, blk, P_pred
+
+
+def _epoch_cov(P: Array, e: EpochData, p: MRParams, n: int):
+    """One epoch's covariance step and (if a fix) its update: ``(P_post, dx, info, blocks,
+    Phi, P_pred)``."""
+    model = _epoch_model(e, p, n, rows=False)
+    P_post, dx, info, blk, P_pred = _epoch_step(P, e, model, p, n)
+    return P_post, dx, info, blk, model[0], P_pred
 
 
 def _inject(nav: NavState, b_g, b_a, sensor, dx: Array, n: int):
@@ -680,11 +700,15 @@ def _undo_updates(lam, Lam, blocks: Blocks):
 def _smooth_chunk(carry, xs, p: MRParams, n: int):
     start, epochs = xs
 
-    def forward(P, e):
-        P_post, dx, _, blk, Phi, _ = _epoch_cov(P, e, p, n)
-        return P_post, (P, Phi, blk, dx)
+    models = jax.vmap(lambda e: _epoch_model(e, p, n))(epochs)
 
-    _, (P_before, Phi, blk, dx) = jax.lax.scan(forward, start.cov, epochs)
+    def forward(P, x):
+        e, model = x
+        P_post, dx, _, blk, _ = _epoch_step(P, e, model, p, n)
+        return P_post, (P, blk, dx)
+
+    _, (P_before, blk, dx) = jax.lax.scan(forward, start.cov, (epochs, models))
+    Phi = models[0]
 
     def backward(c, x):
         lam, Lam = c
