@@ -258,10 +258,40 @@ def _transition(e: EpochData, noise: NoiseSpec, n: int):
     ``T M1_v / 2 - N_v`` is ``B_v (T acc / 2 - acc_w)``: the input-free part ``A`` of ``F``
     cancels (its weights sum to ``T^2 / 2`` in both), so ``F`` is evaluated once."""
     M1 = _F_weighted(e.lat, e.h, e.v_n, e.acc, e.T, noise, n)
-    Phi = jnp.eye(n) + M1 + 0.5 * M1 @ M1
+    # M1 @ M1 with the structure of F (``_phi_sandwich``): the rows past the first 9 diagonal.
+    m = jnp.diagonal(M1)[_NAV:]
+    M1_sq = jnp.concatenate([M1[:_NAV] @ M1, m[:, None] * M1[_NAV:]])
+    Phi = jnp.eye(n) + M1 + 0.5 * M1_sq
     Phi = Phi.at[POS].add(_input_rows_v(0.5 * e.T * e.acc - e.acc_w, n))
     safe_T = jnp.where(e.T > 0, e.T, 1.0)
     return Phi, M1 / safe_T
+
+
+# The rows of ``F`` (and so of ``Phi``) past the first 9 (position, velocity, attitude) are
+# diagonal: the biases are Gauss-Markov, the scale factors and misalignments random constants.
+_NAV = 9
+
+
+def _phi_sandwich(Phi: Array, X: Array) -> Array:
+    """``Phi X Phi^T`` for a symmetric ``X`` with ``Phi[9:, :9] = 0`` and ``Phi[9:, 9:]``
+    diagonal (``_NAV``): products with the 9 full rows only (4.5x fewer multiplications at 27
+    states, 2x at 15), the sensor-error block scaled elementwise."""
+    A, d = Phi[:_NAV], jnp.diagonal(Phi)[_NAV:]
+    T = A @ X  # (9, n)
+    top_right = T[:, _NAV:] * d
+    return jnp.block(
+        [[T @ A.T, top_right], [top_right.T, X[_NAV:, _NAV:] * d[:, None] * d[None, :]]]
+    )
+
+
+def _phi_t_sandwich(Phi: Array, L: Array) -> Array:
+    """``Phi^T L Phi`` for a symmetric ``L`` (the smoother's information matrix), with the
+    structure of :func:`_phi_sandwich`."""
+    A, d = Phi[:_NAV], jnp.diagonal(Phi)[_NAV:]
+    W = L[:, :_NAV] @ A
+    W = W.at[:, _NAV:].add(L[:, _NAV:] * d)  # L Phi
+    out = A.T @ W[:_NAV]
+    return out.at[_NAV:].add(d[:, None] * W[_NAV:])
 
 
 def _input_rows_v(d: Array, n: int) -> Array:
@@ -324,7 +354,7 @@ def _epoch_step(P: Array, e: EpochData, model, p: MRParams, n: int):
     """One epoch's covariance step and (if a fix) its update from its ``_epoch_model``:
     ``(P_post, dx, info, blocks, P_pred)``."""
     Phi, Q_half, H = model
-    P_pred = _sym(Phi @ (P + Q_half) @ Phi.T + Q_half)
+    P_pred = _sym(_phi_sandwich(Phi, P + Q_half) + Q_half)
 
     def fix():
         H_ = H() if callable(H) else H
@@ -367,6 +397,12 @@ def _inject(nav: NavState, b_g, b_a, sensor, dx: Array, n: int):
 # ------------------------------------------------------------------------- the filter
 
 
+def _correct(x: Array, bias: Array, dt, M_inv: Array, scale: Array, mis: Array) -> Array:
+    """Increments ``x`` ((..., 3), over ``dt``) corrected by the bias and sensor estimates."""
+    x0 = (x - bias * dt) @ M_inv.T
+    return x0 - scale * x0 - jnp.cross(mis, x0)
+
+
 def _mechanize_step(nav: NavState, x):
     """The inner loop's only sequential work: one mechanization step (invalid: no change)."""
     inp, valid = x
@@ -389,12 +425,13 @@ def _nominal_steps(state: "MRState", steps: StepData, n: int):
     dt = jnp.where(valid, steps.t - t_start, 1.0)
     sensor = state.sensor
 
-    def correct(x, bias, M_inv, scale, mis):
-        x0 = (x - bias * dt[:, None]) @ M_inv.T
-        return x0 - scale * x0 - jnp.cross(mis, x0)
-
-    a = correct(steps.dtheta_b, state.gyro_bias, p.gyro_matrix_inv, sensor[0:3], sensor[6:9])
-    u = correct(steps.dv_b, state.accel_bias, p.accel_matrix_inv, sensor[3:6], sensor[9:12])
+    dt_col = dt[:, None]
+    a = _correct(
+        steps.dtheta_b, state.gyro_bias, dt_col, p.gyro_matrix_inv, sensor[0:3], sensor[6:9]
+    )
+    u = _correct(
+        steps.dv_b, state.accel_bias, dt_col, p.accel_matrix_inv, sensor[3:6], sensor[9:12]
+    )
     a_p = jnp.concatenate([jnp.where(state.has_prev, state.dtheta_prev, a[0])[None], a[:-1]])
     u_p = jnp.concatenate([jnp.where(state.has_prev, state.dv_prev, u[0])[None], u[:-1]])
     phi = a + jnp.cross(a_p, a) / 12.0
@@ -714,7 +751,7 @@ def _smooth_chunk(carry, xs, p: MRParams, n: int):
         lam, Lam = c
         P, Phi_k, b, has_fix = x
         lam, Lam = jax.lax.cond(has_fix, lambda: _undo_updates(lam, Lam, b), lambda: (lam, Lam))
-        lam, Lam = Phi_k.T @ lam, _sym(Phi_k.T @ Lam @ Phi_k)
+        lam, Lam = Phi_k.T @ lam, _sym(_phi_t_sandwich(Phi_k, Lam))
         M = P @ Lam
         e = -P @ lam
         var = jnp.diagonal(P) - jnp.sum(M * P, axis=1)
