@@ -654,10 +654,9 @@ def mr_filter(
     var_pred, var_post, P_att = flat(var_pred), flat(var_post), flat(P_att)
     info, post = jax.tree.map(flat, info), jax.tree.map(flat, post)
     N = n_steps + 1
-    i = jnp.arange(N)
-    node = i // K  # on a node (i % K == 0): its index; else the epoch containing the sample
-    on_node = i % K == 0
-    w = _sample_weights(imu.t, n_steps, K)
+    # Per-sample values from per-epoch ones by broadcasting over (n_ep, K) (sample j K + r is
+    # step r of epoch j; the last node appended), not by gathers over the samples.
+    w, _ = _epoch_fractions(imu.t, K, n_ep)
     nav = jax.tree.map(
         lambda x0, xs: jnp.concatenate([x0[None], xs.reshape((-1,) + xs.shape[3:])[:n_steps]]),
         state.nav,
@@ -665,17 +664,13 @@ def mr_filter(
     )
     # Sigma: the posterior at the nodes, the prior growth interpolated within an epoch.
     node_var = jnp.concatenate([jnp.diagonal(state.cov)[None], var_post])  # (n_ep + 1, n)
-    j_in = jnp.minimum(node, n_ep - 1)
-    var = jnp.where(
-        on_node[:, None],
-        node_var[node],
-        (1 - w)[:, None] * node_var[j_in] + w[:, None] * var_pred[j_in],
-    )
+    wv = w[:, :, None]
+    var = _to_samples((1 - wv) * node_var[:-1, None] + wv * var_pred[:, None], node_var[-1], N)
     P_att_nodes = jnp.concatenate([state.cov[ATT, ATT][None], P_att])
-    sigma_rpy = jax.vmap(rpy_sigma)(nav.q_nb, P_att_nodes[node])
+    sigma_rpy = jax.vmap(rpy_sigma)(nav.q_nb, _hold(P_att_nodes, K, N))
     # Sensor-error estimates change only at epoch ends: node i // K holds for sample i.
     nodes = jax.tree.map(
-        lambda x0, xs: jnp.concatenate([x0[None], xs])[node],
+        lambda x0, xs: _hold(jnp.concatenate([x0[None], xs]), K, N),
         (state.gyro_bias, state.accel_bias, state.sensor),
         post,
     )
@@ -710,13 +705,29 @@ def mr_filter(
     )
 
 
-def _sample_weights(t: Array, n_steps: int, K: int) -> Array:
-    """Per sample, the fraction of its epoch elapsed (0 at the epoch's start)."""
-    i = jnp.arange(n_steps + 1)
-    start = jnp.minimum((i // K) * K, n_steps)
-    end = jnp.minimum(start + K, n_steps)
-    span = t[end] - t[start]
-    return jnp.where(span > 0, (t[i] - t[start]) / jnp.where(span > 0, span, 1.0), 0.0)
+def _epoch_fractions(t: Array, K: int, n_ep: int):
+    """``(w, t_nodes)``: per epoch and step, the fraction of the epoch elapsed at the sample
+    ``j K + r`` ((n_ep, K), 0 on the node; 0 over a padded epoch of zero length), and the
+    node times (n_ep + 1,) (the record's last time past its end)."""
+    tp = jnp.pad(t, (0, n_ep * K + 1 - t.shape[0]), mode="edge")
+    t_nodes = tp[::K]
+    span = (t_nodes[1:] - t_nodes[:-1])[:, None]
+    ok = span > 0
+    w = jnp.where(
+        ok, (tp[:-1].reshape(n_ep, K) - t_nodes[:-1, None]) / jnp.where(ok, span, 1.0), 0.0
+    )
+    return w, t_nodes
+
+
+def _to_samples(x: Array, last: Array, N: int) -> Array:
+    """(n_ep, K, ...) per-step values and the last node's to the N samples."""
+    return jnp.concatenate([x.reshape((-1,) + x.shape[2:]), last[None]])[:N]
+
+
+def _hold(nodes: Array, K: int, N: int) -> Array:
+    """Node values (n_ep + 1, ...) held over their epochs' samples."""
+    x = jnp.broadcast_to(nodes[:-1, None], (nodes.shape[0] - 1, K) + nodes.shape[1:])
+    return _to_samples(x, nodes[-1], N)
 
 
 # ------------------------------------------------------------------------- the smoother
@@ -766,10 +777,17 @@ def _smooth_chunk(carry, xs, p: MRParams, n: int):
 
 def mr_smooth(result: MRFilterResult) -> MRSmoothResult:
     """Fixed-interval smoothing of an :func:`mr_filter` run (MBF over epochs, per-sample
-    corrections interpolated within epochs; module docstring). Pure."""
+    corrections interpolated within epochs; module docstring). Pure; ``result.decimation``
+    must be a Python int (``jit`` it with :func:`mr_filter`, or restore it inside the jitted
+    function)."""
     final = result.final
     p, n = final.params, final.cov.shape[0]
     K = result.decimation
+    if not isinstance(K, int):  # traced: mr_smooth jitted apart from mr_filter
+        raise TypeError(
+            "mr_smooth needs the filter's decimation as a Python int (it sets shapes): jit "
+            "mr_filter and mr_smooth together, or pass result._replace(decimation=K)"
+        )
     init = (jnp.zeros(n), jnp.zeros((n, n)))
     _, (e, var, P_att, dx) = jax.lax.scan(
         partial(_smooth_chunk, p=p, n=n), init, (result.checkpoints, result.epochs), reverse=True
@@ -783,21 +801,19 @@ def mr_smooth(result: MRFilterResult) -> MRSmoothResult:
     var_nodes = jnp.concatenate([var, jnp.diagonal(final.cov)[None]])
     att_nodes = jnp.concatenate([P_att, final.cov[ATT, ATT][None]])
     N = result.t.shape[0]
-    i = jnp.arange(N)
-    node = i // K
-    on_node = (i % K == 0)[:, None]
-    j = jnp.minimum(node, n_ep - 1)
-    w = _sample_weights(result.t, N - 1, K)[:, None]
+    w, t_nodes = _epoch_fractions(result.t, K, n_ep)
+    w = w[:, :, None]
     # Within epoch j: from e_j at its start to e_{j+1} + dx_j at its end (before the update).
-    e_i = jnp.where(on_node, e_nodes[node], (1 - w) * e_nodes[j] + w * (e_nodes[j + 1] + dx[j]))
+    e_i = _to_samples(
+        (1 - w) * e_nodes[:-1, None] + w * (e_nodes[1:] + dx)[:, None], e_nodes[-1], N
+    )
     # The smoothed variance between nodes: cubic (the variance is smooth across a node, so
     # linear interpolation is off by its curvature: ~2 % of a velocity sigma at mid-epoch
     # after a fix in the canopy at 20 Hz). The attitude block (off-diagonal terms): linear.
-    t_nodes = result.t[jnp.minimum(jnp.arange(n_ep + 1) * K, N - 1)]
-    var_i = jnp.maximum(_cubic(var_nodes, t_nodes, node, j, on_node[:, 0], w[:, 0]), 0.0)
-    w3 = w[:, :, None]
-    att_i = jnp.where(
-        on_node[:, :, None], att_nodes[node], (1 - w3) * att_nodes[j] + w3 * att_nodes[j + 1]
+    var_i = jnp.maximum(_to_samples(_cubic(var_nodes, t_nodes, w), var_nodes[-1], N), 0.0)
+    w3 = w[..., None]
+    att_i = _to_samples(
+        (1 - w3) * att_nodes[:-1, None] + w3 * att_nodes[1:, None], att_nodes[-1], N
     )
     nav_s, b_g_s, b_a_s = jax.vmap(inject)(result.nav, result.gyro_bias, result.accel_bias, e_i)
     sensor_s = result.sensor.at[:, : n - 15].add(e_i[:, 15:]) if n > 15 else result.sensor
@@ -813,29 +829,26 @@ def mr_smooth(result: MRFilterResult) -> MRSmoothResult:
     )
 
 
-def _cubic(y: Array, t: Array, node: Array, j: Array, on_node: Array, w: Array) -> Array:
-    """Piecewise-cubic Hermite interpolation of node values ``y`` (n_nodes, ...) at times
-    ``t`` (n_nodes,) to the samples: on a node its value, else the cubic over interval ``j``
-    at the fraction ``w``. Node slopes are those of the parabola through the node and its two
+def _cubic(y: Array, t: Array, w: Array) -> Array:
+    """Piecewise-cubic Hermite interpolation of node values ``y`` (n_nodes, n) at times ``t``
+    (n_nodes,): over interval ``j`` at the fractions ``w[j]`` ((n_nodes - 1, K, 1); its node
+    value where ``w = 0``). Node slopes are those of the parabola through the node and its two
     neighbours (Bessel's; de Boor 2001, A Practical Guide to Splines, ch. IV), one-sided at
     the ends; intervals of zero length (padding) have zero secant. Not monotone-limited: the
     smoothed variance has its minimum between the nodes after a fix, where a limiter's zero
     slope would put it on the node (1.2 % instead of 1.0 % there)."""
     h = jnp.diff(t)
     ok = h > 0
-    bshape = (-1,) + (1,) * (y.ndim - 1)
-    hb = jnp.where(ok, h, 1.0).reshape(bshape)
-    delta = jnp.where(ok.reshape(bshape), (y[1:] - y[:-1]) / hb, 0.0)  # (n_nodes - 1, ...)
+    hb = jnp.where(ok, h, 1.0)[:, None]
+    delta = jnp.where(ok[:, None], (y[1:] - y[:-1]) / hb, 0.0)  # (n_nodes - 1, n)
     h0, h1 = hb[:-1], hb[1:]
     inner = (delta[:-1] * h1 + delta[1:] * h0) / (h0 + h1)
-    slope = jnp.concatenate([delta[:1], inner, delta[-1:]])  # (n_nodes, ...)
-    hj = hb[j]
-    wb = w.reshape(bshape)
-    w2_, w3 = wb * wb, wb * wb * wb
-    cubic = (
-        (2 * w3 - 3 * w2_ + 1) * y[j]
-        + (w3 - 2 * w2_ + wb) * hj * slope[j]
-        + (3 * w2_ - 2 * w3) * y[j + 1]
-        + (w3 - w2_) * hj * slope[j + 1]
+    slope = jnp.concatenate([delta[:1], inner, delta[-1:]])  # (n_nodes, n)
+    w2_, w3 = w * w, w * w * w
+    hs0, hs1 = (hb * slope[:-1])[:, None], (hb * slope[1:])[:, None]
+    return (
+        (2 * w3 - 3 * w2_ + 1) * y[:-1, None]
+        + (w3 - 2 * w2_ + w) * hs0
+        + (3 * w2_ - 2 * w3) * y[1:, None]
+        + (w3 - w2_) * hs1
     )
-    return jnp.where(on_node.reshape(bshape), y[node], cubic)
