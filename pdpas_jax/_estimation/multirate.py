@@ -79,6 +79,15 @@ the attitude block linearly (linear interpolation of a variance misses its curva
 of a velocity sigma mid-epoch at 20 Hz, 1.00 % cubic). The correction varies over an epoch
 (20-100 ms) by the error rates times the epoch: under a millimetre for the position at these rates.
 
+Cost (issue 14; XLA on CPU runs a loop body as one kernel per fused group of small ops, so
+the count of ops per iteration is the cost): within an epoch only the mechanization step runs
+in the inner ``lax.scan``; the corrected increments, coning and sculling, and the sums of
+``F``'s inputs are vector operations over the epoch's ``K`` steps. ``Phi`` has 9 full rows
+(the sensor-error rows are diagonal), so ``Phi P Phi^T`` and the smoother's
+``Phi^T Lambda Phi`` are products with those rows only. The smoother computes a chunk's
+transitions and fix rows for all its epochs at once, and per-sample outputs come from
+per-epoch values by broadcasting over ``(epochs, K)``.
+
 Memory: per epoch the filter keeps the accumulated sums and the fix's update inputs (about 170
 float64 for 27 states, 60 for 15), plus per-sample outputs; the smoother recomputes the epoch
 covariances from chunk checkpoints, like ``smoother.py``.
