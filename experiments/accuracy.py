@@ -14,8 +14,14 @@ Gauss-Markov 0.5 / 0.5 / 1.0 m over 60 s), named explicitly and written with the
 given per phase (aircraft: first motion to exit; exit_to_gps; canopy_gps), with the reported
 sigmas as the method writes them.
 
+Per drop also the smoothed start's move from the start prior in the spread the model gives it
+(``start_update_nis``, ~chi-square of 3 degrees of freedom where the outage model and the start
+prior are honest).
+
 Run: ``nice -n 5 python experiments/accuracy.py [--seeds 3] [--quick]`` (3 scenarios x 3 IMU
-grades x seeds short drops; ~30 s a drop warm on 2 shared cores, ~15 min in all). For
+grades x seeds short drops; ~30 s a drop warm on 2 shared cores, ~15 min in all).
+``--first-seed N`` (default 1000) and ``--receiver legacy`` validate on drops the method was not
+developed on (written to ``accuracy_seed<N>_<receiver>.json``, the study's file left alone). For
 development, ``--drops cds:tactical:1002 ... [--rows rows.json]`` runs only those drops and
 prints (and writes) their rows, leaving the results file alone.
 Writes ``experiments/results/accuracy.json`` and ``experiments/results/accuracy.png``.
@@ -43,13 +49,17 @@ SCENARIOS = ("cds", "personnel", "guided")
 # The simulator's receiver, named and stated with the results: the floor no INS processing goes
 # below is its correlated error at both ends of the outage.
 RECEIVER = "modern"
-RECEIVER_MODEL = pj.GpsModel.modern().describe()
 PRESETS = ("tactical", "consumer", "paper")
 PHASE = "exit_to_gps"
+# chi-square of 3 degrees of freedom, 99.9 %: a smoothed start's move beyond it is a failure of
+# the outage's error model or of the start prior (start_update)
+START_NIS_GATE = 16.27
+FIRST_SEED = 1000  # the study's seeds: FIRST_SEED .. FIRST_SEED + seeds - 1
 
 
 PHASES = ("aircraft", "exit_to_gps", "canopy_gps")
 POS_AXES = ("pos_n_m", "pos_e_m", "pos_d_m")
+SIGMA_AXES = ("sigma_n", "sigma_e", "sigma_d")
 
 
 def _start_errors(result, drop) -> dict:
@@ -65,6 +75,8 @@ def _start_errors(result, drop) -> dict:
     out = {
         "best_start_horiz_m": float(np.hypot(d_best[0], d_best[1])),
         "best_start_vert_m": float(abs(d_best[2])),
+        "best_start_error_ned_m": d_best.tolist(),
+        "best_start_sigma_ned_m": [float(series[c].to_numpy()[k]) for c in SIGMA_AXES],
     }
     o = drop.settings.origin
     origin = (np.deg2rad(o.lat_deg), np.deg2rad(o.lon_deg), o.h_m)
@@ -91,6 +103,8 @@ def _start_errors(result, drop) -> dict:
         d_st = carried_error(st)
         out["start_ic_horiz_m"] = float(np.hypot(d_st[0], d_st[1]))
         out["start_ic_vert_m"] = float(abs(d_st[2]))
+        out["start_ic_error_ned_m"] = d_st.tolist()
+        out["start_ic_sigma_ned_m"] = list(map(float, st["pos_sigma_m"]))
     else:
         out["start_ic_horiz_m"] = out["ic_start_horiz_m"]
         out["start_ic_vert_m"] = out["ic_start_vert_m"]
@@ -129,8 +143,24 @@ def _coverage(result) -> dict:
     return out
 
 
-def one_drop(scenario: str, preset: str, seed: int) -> dict:
-    sim = pj.simulate_drop(scenario, preset, seed=seed, duration="short", receiver=RECEIVER)
+def start_update(row: dict) -> dict:
+    """The smoothed start against the start prior: ``d = x_smoothed - x_prior`` per axis (the
+    difference of their errors against truth, so truth cancels) over the spread the model
+    gives it, ``P_prior - P_smoothed`` (a fixed-interval smoother's update of a Gaussian prior
+    has that covariance). ``start_update_nis``: the sum of the three squared ratios, ~chi-square
+    of 3 degrees of freedom (mean 3) where the outage's error model and the start prior are
+    honest; much larger: the descent's fixes, carried back through the outage, moved the
+    start further than either covariance admits."""
+    if "start_ic_error_ned_m" not in row:
+        return {"start_update_nis": float("nan")}
+    d = np.subtract(row["best_start_error_ned_m"], row["start_ic_error_ned_m"])
+    spread = np.square(row["start_ic_sigma_ned_m"]) - np.square(row["best_start_sigma_ned_m"])
+    z2 = d**2 / np.maximum(spread, 1e-4)
+    return {"start_update_nis": float(z2.sum()), "start_update_m": d.tolist()}
+
+
+def one_drop(scenario: str, preset: str, seed: int, receiver: str = RECEIVER) -> dict:
+    sim = pj.simulate_drop(scenario, preset, seed=seed, duration="short", receiver=receiver)
     log = StepLog(None)
     result = process_drop(sim.drop, ("paper", "best"), log=log)
     row = {
@@ -149,6 +179,7 @@ def one_drop(scenario: str, preset: str, seed: int) -> dict:
         row[f"{m}_vert_m"] = q["pos_vert_m"]["rms"]
         row[f"{m}_att_deg"] = q["att_deg"]["rms"]
     row.update(_start_errors(result, sim.drop))
+    row.update(start_update(row))
     row.update(_coverage(result))
     row["gate_lifted"] = bool(result.summary["methods"]["best"]["diagnostics"].get("gate_lifted"))
     row["best_seconds"] = sum(s["seconds"] for s in log.steps if s["step"].startswith("best:"))
@@ -196,6 +227,21 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--quick", action="store_true", help="2 seeds (a smoke run)")
+    ap.add_argument(
+        "--first-seed",
+        type=int,
+        default=FIRST_SEED,
+        help=f"seeds first-seed .. first-seed + seeds - 1 (default {FIRST_SEED}, the study's); "
+        "other seeds validate a change on drops it was not developed on: the results go to "
+        "experiments/results/accuracy_seed<first-seed>_<receiver>.json",
+    )
+    ap.add_argument(
+        "--receiver",
+        default=RECEIVER,
+        choices=("modern", "legacy"),  # the named receivers, GpsModel.modern() / .legacy()
+        help=f"the simulator's GPS receiver (default {RECEIVER}); another one writes its own "
+        "results file, as --first-seed",
+    )
     ap.add_argument("--imu", nargs="+", default=list(PRESETS), choices=PRESETS)
     ap.add_argument(
         "--drops",
@@ -216,12 +262,14 @@ def main() -> None:
                 ap.error(f"--drops {spec}: scenario in {SCENARIOS}, IMU in {PRESETS}")
             plan.append((scenario, preset, int(seed)))
     else:
-        plan = [(s, p, 1000 + k) for s in SCENARIOS for p in presets for k in range(n_seeds)]
+        plan = [
+            (s, p, args.first_seed + k) for s in SCENARIOS for p in presets for k in range(n_seeds)
+        ]
     rows = []
     t0 = time.perf_counter()
     total = len(plan)
     for scenario, preset, seed in plan:
-        rows.append(one_drop(scenario, preset, seed))
+        rows.append(one_drop(scenario, preset, seed, args.receiver))
         r = rows[-1]
         print(
             f"[{len(rows):3d}/{total}] {scenario:9s} {preset:8s} seed {seed:4d}: "
@@ -276,6 +324,12 @@ def main() -> None:
                 "ic_start_vert_m": rms("ic_start_vert_m", sel),
                 "start_ic_horiz_m": rms("start_ic_horiz_m", sel),
                 "start_ic_vert_m": rms("start_ic_vert_m", sel),
+                # the smoothed start's move from its prior against the spread the model gives
+                # it (start_update: ~3 on average where the outage model is honest)
+                "start_update_nis_mean": float(np.nanmean([r["start_update_nis"] for r in sel])),
+                "start_update_nis_over_gate": sum(
+                    r["start_update_nis"] > START_NIS_GATE for r in sel
+                ),
                 "cover_aircraft": cover["aircraft"],
                 "cover_exit_to_gps": cover["exit_to_gps"],
                 "cover_canopy_gps": cover["canopy_gps"],
@@ -350,16 +404,19 @@ def main() -> None:
     print()
     print_table(summary, list(summary[0].keys()))
     RESULTS.mkdir(parents=True, exist_ok=True)
-    figure(rows, RESULTS / "accuracy.png")
+    study = args.first_seed == FIRST_SEED and args.receiver == RECEIVER
+    name = "accuracy" if study else f"accuracy_seed{args.first_seed}_{args.receiver}"
+    figure(rows, RESULTS / f"{name}.png")
     write_results(
-        __file__,
+        f"{name}.py",
         targets,
         per_preset=summary,
         drops=rows,
         phase=PHASE,
         seeds=n_seeds,
+        first_seed=args.first_seed,
         seconds=time.perf_counter() - t0,
-        receiver_model=RECEIVER_MODEL,
+        receiver_model=getattr(pj.GpsModel, args.receiver)().describe(),
         best_seconds_median=float(np.median([r["best_seconds"] for r in rows[1:] or rows])),
     )
 
