@@ -54,6 +54,7 @@ PHASE = "exit_to_gps"
 # chi-square of 3 degrees of freedom, 99.9 %: a smoothed start's move beyond it is a failure of
 # the outage's error model or of the start prior (start_update)
 START_NIS_GATE = 16.27
+START_CARRY_M = 0.1  # m: the start prior carried to first motion (start_update)
 FIRST_SEED = 1000  # the study's seeds: FIRST_SEED .. FIRST_SEED + seeds - 1
 
 
@@ -155,7 +156,9 @@ def start_update(row: dict) -> dict:
         return {"start_update_nis": float("nan")}
     d = np.subtract(row["best_start_error_ned_m"], row["start_ic_error_ned_m"])
     spread = np.square(row["start_ic_sigma_ned_m"]) - np.square(row["best_start_sigma_ned_m"])
-    z2 = d**2 / np.maximum(spread, 1e-4)
+    # plus the prior carried from its time to first motion with its velocity (~0.05 m/s over
+    # the ~2 s pre-roll): where the fixes add nothing the spread is that, not zero
+    z2 = d**2 / (np.maximum(spread, 0.0) + START_CARRY_M**2)
     return {"start_update_nis": float(z2.sum()), "start_update_m": d.tolist()}
 
 
