@@ -82,37 +82,3 @@ def test_correlated_fix_noise_holds_one_correlated_error_per_span():
     np.testing.assert_allclose(short[0] ** 2 / 4, (1.2**2 - c**2) / 4 + c**2, rtol=1e-12)
     long = np.asarray(correlated_fix_noise(fixes(1000, 0.2), c, 60.0).pos_sigma_m)
     np.testing.assert_allclose(long**2, np.tile(1.2**2 + (600 - 1) * c**2, (1000, 1)), rtol=1e-9)
-
-
-def test_static_span_update_holds_the_scale_factor_in_the_span_bias():
-    """The stationary span reads bias and scale factor together along the vertical: drawn
-    sensors, their vertical reading taken off as the bias, leave a bias error whose spread and
-    correlation with the scale factor the covariance predicts (and the bias-only one, the
-    span's sigma, does not); at rest the two still cancel to the span's sigma."""
-    from pdpas_jax.app._best import static_span_update
-
-    g = 9.80665
-    turn_on, scale, mis, vertical = 3e-3 * g, 0.02, 0.01, 0.3e-3 * g
-    P0 = np.diag(np.concatenate([np.ones(12), np.full(3, turn_on**2),
-                                 np.full(6, scale**2), np.full(6, mis**2)]))  # fmt: skip
-    up = np.array([0.1, -0.05, -1.0]) / np.linalg.norm([0.1, -0.05, -1.0])
-    f0 = g * up  # at rest: gravity's reaction, along the body's up
-    P = static_span_update(P0, f0, vertical)
-    rng = np.random.default_rng(7)
-    n = 20000
-    b = rng.standard_normal((n, 3)) * turn_on
-    s = rng.standard_normal((n, 3)) * scale
-    # the span reads f~ = f0 + b + diag(f0) s (first order); its vertical part is taken off
-    reading = (b + s * f0) @ up + rng.standard_normal(n) * vertical
-    db = b - reading[:, None] * up  # the error state: truth minus the bias taken off
-    C_mc = np.cov(np.concatenate([db, s], axis=1).T)
-    k = np.r_[12:15, 18:21]  # accelerometer bias and scale factor
-    sd = np.sqrt(np.diag(P)[k])
-    np.testing.assert_allclose(C_mc / np.outer(sd, sd), P[np.ix_(k, k)] / np.outer(sd, sd),
-                               atol=0.03)  # fmt: skip
-    assert up @ P[12:15, 12:15] @ up > 100 * vertical**2  # the bias-only model's claim
-    # at rest the span's reading is known to its sigma: up . df = -up . db - (up * f0) . ds
-    H = np.zeros(27)
-    H[12:15], H[18:21] = -up, -up * f0
-    np.testing.assert_allclose(H @ P @ H, vertical**2, rtol=1e-9)
-    np.testing.assert_array_equal(P[21:, 21:], P0[21:, 21:])  # misalignments untouched

@@ -13,7 +13,7 @@ import numpy as np
 from .._core.imu import SensorErrors
 from .._core.state import Imu, NavState
 from .._data.drop import Drop
-from .._data.fixes import fixes_from_drop, imu_from_drop
+from .._data.fixes import fixes_from_drop
 from .._estimation.events import Events
 from .._estimation.multirate import max_decimation, mr_filter, mr_smooth
 from .._estimation.noise import (
@@ -27,7 +27,7 @@ from . import _executables
 from ._flight import gap_growth, gap_process_noise, process_noise_scale, scale_noise
 from ._initial import InitialConditions, runin_start, state_record
 from ._records import FIX_BUCKET, Solution, initial_rpy_deg, pad_imu, trim
-from ._sensor_model import noise_spec, sensor_prior, turn_on_priors
+from ._sensor_model import noise_spec, sensor_prior
 from ._steps import StepLog
 
 # The best method's error state: 15 + gyro and accel scale factors + triad misalignments
@@ -146,20 +146,10 @@ def best_inputs(
     prior = sensor_prior(drop)
     sig = [np.asarray(ic.sigma[k], np.float64) for k in ("pos_m", "vel_m_s", "att_rad")]
     sig += [np.asarray(b, np.float64) for b in bias_sigma]
-    turn_on_a = turn_on_priors(drop, float(noise.gyro_bias_sigma), float(noise.accel_bias_sigma))[1]
-    f0 = static_specific_force(drop, imu, errors)
-    if f0 is not None and BEST_N_ERROR > 15:
-        # The accelerometer bias along the vertical is the stationary span's reading of the
-        # vertical specific force; its prior before that reading is the turn-on figure
-        # (static_span_update puts the reading back in, with the scale factor it holds).
-        vertical_sigma = float(np.min(sig[4]))
-        sig[4] = np.full(3, max(turn_on_a, float(np.max(sig[4]))))
     # one stored program, not ~20 eager operations traced and loaded in every process
     cov0 = _executables.call(
         "best_cov0", _cov0_jit, *sig, np.asarray(prior[1:], np.float64), n_error=BEST_N_ERROR
     )
-    if f0 is not None and BEST_N_ERROR > 15:
-        cov0 = jax.device_put(static_span_update(np.asarray(cov0), f0, vertical_sigma))
     t_from = events.exit if events.exit is not None else float(np.asarray(imu.t)[0])
     fixes = _filter_fixes(drop, t_from + 0.5)
     fixes, pos_floor = receiver_axes(fixes, ic.runin)
@@ -193,55 +183,6 @@ def best_inputs(
     return BestInputs(
         ic.state, cov0, padded, fixes, noise, lever, const, n, stated, start, pos_floor
     )
-
-
-def static_specific_force(drop: Drop, imu: Imu, errors: SensorErrors) -> np.ndarray | None:
-    """(3,) m/s^2, body: the mean specific force of the stationary span, the constant biases of
-    ``errors`` taken off (read from the drop where ``imu`` does not cover the span; None
-    without a span)."""
-    span = drop.settings.stationary
-    if span is None:
-        return None
-    t = np.asarray(imu.t, np.float64)
-    k = np.flatnonzero((t > span[0]) & (t <= span[1]))
-    if k.size < 10:
-        imu = imu_from_drop(drop, span[0], span[1])
-        t = np.asarray(imu.t, np.float64)
-        k = np.flatnonzero((t > span[0]) & (t <= span[1]))
-    k = k[k > 0]
-    if k.size < 10:
-        return None
-    dt = t[k] - t[k - 1]
-    f = np.asarray(imu.dv_b, np.float64)[k].sum(0) / dt.sum() - np.asarray(errors.accel_bias)
-    return f if np.linalg.norm(f) > 1.0 else None
-
-
-def static_span_update(P: np.ndarray, f0_b: np.ndarray, vertical_sigma: float) -> np.ndarray:
-    """The initial covariance ``P`` (21 or 27 states, its accelerometer bias at the turn-on
-    prior: before the stationary span) of the errors left once the span's vertical reading is
-    taken off as the bias, as :func:`_initial.stationary_errors` does (``vertical_sigma``,
-    m/s^2: that reading's 1-sigma and the bias's wander until the drop).
-
-    At rest the accelerometers read ``f~ = f0 + b + diag(f0) s`` (first order; ``f0`` is
-    gravity's reaction, the misalignment's part ``[mu x] f0`` has no vertical component), so
-    the bias taken off along ``up`` is ``y = up . (b + diag(f0) s) + n``: it holds the scale
-    factor's ``g s_up``. The error state after it, truth minus that nominal, is::
-
-        db' = (I - up up^T) db - up (up * f0)^T ds - up n,    ds' = ds
-
-    a linear map ``A`` of the prior's errors: ``P' = A P A^T + vertical_sigma^2 up up^T`` on the
-    bias block. At rest the two cancel (``up . df`` known to ``vertical_sigma``); once the
-    specific force changes (free fall: zero, the opening shock: several g) the bias error
-    along the vertical is ``g ds_up``, which the bias-only covariance (the span's sigma, the
-    scale factor independent at its prior) does not hold."""
-    n = P.shape[0]
-    up = f0_b / np.linalg.norm(f0_b)
-    A = np.eye(n)
-    A[12:15, 12:15] -= np.outer(up, up)
-    A[12:15, 18:21] = -np.outer(up, up * f0_b)
-    P = A @ P @ A.T
-    P[12:15, 12:15] += vertical_sigma**2 * np.outer(up, up)
-    return 0.5 * (P + P.T)
 
 
 def receiver_axes(fixes, runin):
