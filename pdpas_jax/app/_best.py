@@ -46,6 +46,22 @@ def _filter_fixes(drop: Drop, t_from: float):
     return fixes_from_drop(drop, t_from, after=True, bucket=FIX_BUCKET)
 
 
+def own_fixes_from(events: Events, t_first: float) -> float:
+    """The time after which the receiver's fixes are the payload's own antenna's: after the
+    outage that follows exit (``events.gps_lost``, the last fix before it) where there is one,
+    else 0.5 s after the detected exit (or the record's start ``t_first``).
+
+    Until the load leaves, the receiver tracks the aircraft's re-broadcast antenna (metres from
+    the load: the antenna-to-load-station offset), and it loses that signal only as it leaves.
+    An exit detected early (a jumper's first steps to the door read as the exit) must not let
+    those re-broadcast fixes in as the payload's: measured on personnel seed 2002, 6 such fixes
+    pulled the smoothed start 2.3 m (consumer) from a 0.8 m initial condition."""
+    t_from = (events.exit if events.exit is not None else t_first) + 0.5
+    if events.gps_lost is not None:
+        t_from = max(t_from, float(events.gps_lost))
+    return t_from
+
+
 GATE_FAILURE_FRACTION = 0.5  # above this share of rejected fixes the gate is lifted
 
 
@@ -150,8 +166,7 @@ def best_inputs(
     cov0 = _executables.call(
         "best_cov0", _cov0_jit, *sig, np.asarray(prior[1:], np.float64), n_error=BEST_N_ERROR
     )
-    t_from = events.exit if events.exit is not None else float(np.asarray(imu.t)[0])
-    fixes = _filter_fixes(drop, t_from + 0.5)
+    fixes = _filter_fixes(drop, own_fixes_from(events, float(np.asarray(imu.t)[0])))
     fixes, pos_floor = receiver_axes(fixes, ic.runin)
     if ic.runin is not None:
         fixes = correlated_fix_noise(fixes, ic.runin.correlated_m)
