@@ -7,7 +7,8 @@ import numpy as np
 
 import calibration as cal
 import pdpas_jax as pj
-from pdpas_jax.app._best import correlated_fix_noise, receiver_axes
+from pdpas_jax._estimation.events import Events
+from pdpas_jax.app._best import correlated_fix_noise, own_fixes_from, receiver_axes
 from pdpas_jax.app._initial import BUS_POSITION_SIGMA_M, InitialConditions, runin_start
 
 
@@ -82,3 +83,16 @@ def test_correlated_fix_noise_holds_one_correlated_error_per_span():
     np.testing.assert_allclose(short[0] ** 2 / 4, (1.2**2 - c**2) / 4 + c**2, rtol=1e-12)
     long = np.asarray(correlated_fix_noise(fixes(1000, 0.2), c, 60.0).pos_sigma_m)
     np.testing.assert_allclose(long**2, np.tile(1.2**2 + (600 - 1) * c**2, (1000, 1)), rtol=1e-9)
+
+
+def test_own_fixes_start_after_the_post_exit_outage():
+    """The receiver tracks the aircraft's re-broadcast antenna until the load leaves: an exit
+    detected early (54.6 s, the re-broadcast lost at 56.2 s) must not let the fixes between
+    them in as the payload's; without an outage the fixes start 0.5 s after exit."""
+    ev = Events(54.3, 54.6, 58.5, 4.2, 56.2, 89.6, 104.7, 115.6)
+    assert own_fixes_from(ev, 50.0) == 56.2
+    assert own_fixes_from(ev._replace(gps_lost=None), 50.0) == 54.6 + 0.5
+    assert own_fixes_from(ev._replace(gps_lost=54.8), 50.0) == 54.6 + 0.5  # lost before exit + 0.5
+    assert own_fixes_from(ev._replace(exit=None, gps_lost=None), 50.0) == 50.5
+    t = np.array([55.0, 56.0, 56.2, 89.6, 89.8])  # what fixes_from_drop(after=True) keeps
+    assert (t > own_fixes_from(ev, 50.0)).tolist() == [False, False, False, True, True]
