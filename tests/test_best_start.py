@@ -94,5 +94,7 @@ def test_own_fixes_start_after_the_post_exit_outage():
     assert own_fixes_from(ev._replace(gps_lost=None), 50.0) == 54.6 + 0.5
     assert own_fixes_from(ev._replace(gps_lost=54.8), 50.0) == 54.6 + 0.5  # lost before exit + 0.5
     assert own_fixes_from(ev._replace(exit=None, gps_lost=None), 50.0) == 50.5
+    # a loss of lock minutes after exit (a dropout, jamming): the fixes before it are the load's
+    assert own_fixes_from(ev._replace(gps_lost=54.6 + 120.0), 50.0) == 54.6 + 0.5
     t = np.array([55.0, 56.0, 56.2, 89.6, 89.8])  # what fixes_from_drop(after=True) keeps
     assert (t > own_fixes_from(ev, 50.0)).tolist() == [False, False, False, True, True]

@@ -55,11 +55,24 @@ def own_fixes_from(events: Events, t_first: float) -> float:
     the load: the antenna-to-load-station offset), and it loses that signal only as it leaves.
     An exit detected early (a jumper's first steps to the door read as the exit) must not let
     those re-broadcast fixes in as the payload's: measured on personnel seed 2002, 6 such fixes
-    pulled the smoothed start 2.3 m (consumer) from a 0.8 m initial condition."""
+    pulled the smoothed start 2.3 m (consumer) from a 0.8 m initial condition.
+
+    A loss of lock more than `REBROADCAST_MAX_S` after the detected exit is not the exit's
+    (``detect_gps_acquisition`` takes the first gap after exit, which can be a dropout or
+    jamming minutes into the descent when the receiver kept lock through exit): the fixes
+    before it are the payload's own, and the 0.5 s rule stands."""
     t_from = (events.exit if events.exit is not None else t_first) + 0.5
-    if events.gps_lost is not None:
-        t_from = max(t_from, float(events.gps_lost))
+    if events.gps_lost is not None and events.exit is not None:
+        lost = float(events.gps_lost)
+        if lost <= events.exit + REBROADCAST_MAX_S:
+            t_from = max(t_from, lost)
     return t_from
+
+
+#: Longest span from the detected exit to the receiver's loss of the aircraft's re-broadcast
+#: that is read as the exit's own loss, s: an exit detected early (a jumper's steps to the
+#: door, 1.7 s on personnel seed 2002) precedes the real one by seconds, not minutes.
+REBROADCAST_MAX_S = 5.0
 
 
 GATE_FAILURE_FRACTION = 0.5  # above this share of rejected fixes the gate is lifted
