@@ -4,7 +4,7 @@ from the payload's own sensors, against the simulator's true event times."""
 import numpy as np
 import pytest
 
-from pdpas_jax._estimation.events import detect_events
+from pdpas_jax._estimation.events import clipped_samples, detect_events
 from pdpas_jax._sim import simulate_drop
 
 
@@ -55,3 +55,16 @@ def test_a_record_at_rest_has_no_exit():
     dv = np.tile([0.0, 0.0, -9.8 * 0.001], (t.size, 1))
     ev = detect_events(t, dv, np.arange(0.2, 60.0, 0.2), first_motion=10.0, dtheta_b=0 * dv)
     assert ev.exit is None and ev.impact is None and ev.gps_acquired is None
+
+
+def test_clipped_samples_flat_top_at_range_only():
+    """A channel held at its full scale (repeated extreme value) is clipped; a single peak
+    within range, and a channel whose repeats are below its maximum, are not."""
+    rng = np.random.default_rng(0)
+    x = rng.normal(0.0, 0.01, (200, 3))
+    x[50:54, 0] = -0.0392699  # held at the range, negative side
+    x[120, 1] = 0.05  # one peak: within range
+    x[10:13, 2] = 0.001  # repeated, but below the channel's maximum
+    k = clipped_samples(x)
+    assert np.flatnonzero(k).tolist() == [50, 51, 52, 53]
+    assert not clipped_samples(x[:, 1:]).any()

@@ -147,6 +147,24 @@ def detect_gps_acquisition(
     return float(gps_t[k]), float(gps_t[k + 1])
 
 
+def clipped_samples(x: np.ndarray, min_run: int = 2) -> np.ndarray:
+    """Rows of an (N, C) increment record where a channel sits at its range: the samples
+    equal (to 1e-12, relative) to the channel's largest magnitude, where at least ``min_run``
+    do. A sensor's output is clipped at its full scale, so a true peak beyond it repeats the
+    same value; a true peak within range is reached once (noise makes repeats of a float
+    measure zero). Over such samples the increment is a lower bound: the rate or specific
+    force beyond the range is lost, and the strapdown integration with it.
+
+    Returns:
+        (N,) bool.
+    """
+    x = np.abs(np.asarray(x, np.float64))
+    top = np.max(x, axis=0)
+    at = (x >= top * (1.0 - 1e-12)) & (top > 0.0)
+    at &= at.sum(axis=0) >= min_run
+    return at.any(axis=1)
+
+
 def detect_events(
     t: np.ndarray,
     dv_b: np.ndarray,
