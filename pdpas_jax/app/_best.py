@@ -14,7 +14,6 @@ from .._core.imu import SensorErrors
 from .._core.state import Imu, NavState
 from .._data.drop import Drop
 from .._data.fixes import fixes_from_drop
-from .._estimation.error_dynamics import ATT
 from .._estimation.events import Events, clipped_samples
 from .._estimation.multirate import max_decimation, mr_filter, mr_smooth
 from .._estimation.noise import (
@@ -341,17 +340,15 @@ def run_best(
     inp = best_inputs(drop, imu, ic, errors, bias_sigma, events)
     args = (inp.initial, inp.cov0, inp.imu, inp.fixes, inp.noise, inp.lever, inp.errors)
     dec = max_decimation(np.asarray(inp.imu.t)[: inp.n], inp.fixes.t, BEST_DECIMATION)
-    extra = clip_process_noise(drop, np.asarray(inp.imu.t), int(inp.cov0.shape[0]))
     # Flights only for now: a campaign's batched drops (_campaign) run one pass, and a drop
     # must give the same solution alone and in a campaign.
     forward, smooth, gate_lifted, noise_info = _passes(
         log,
         "best: EKF forward + RTS smoother",
-        _run_filter if extra is None else _filter_and_smooth_jit,
+        _run_filter,
         args,
         dec,
         adapt=drop.settings.kind == "flight",
-        **({} if extra is None else {"extra": jnp.asarray(extra)}),
     )
     sol = best_solution(inp, smooth, forward.fix_updates, gate_lifted)
     if noise_info is not None:
@@ -360,38 +357,12 @@ def run_best(
     return sol
 
 
-#: 1-sigma of the attitude lost over a run of gyro samples clipped at the sensor's range, rad
-#: per axis: the rate beyond the range is not in the record, so the attitude after the run is
-#: left to the fixes that follow (0.5 rad: within the error state's linear range).
-CLIP_ATTITUDE_SIGMA_RAD = 0.5
-
-
-def clip_process_noise(drop: Drop, imu_t: np.ndarray, n_error: int) -> np.ndarray | None:
-    """``mr_filter``'s ``process_extra`` over gyro samples clipped at the range
-    (:func:`clipped_samples`): ``CLIP_ATTITUDE_SIGMA_RAD`` squared on the three attitude
-    errors, spread over the clipped samples; None where none is."""
-    cols = ["dthx", "dthy", "dthz"]
-    if not set(cols) <= set(drop.imu.columns):
-        return None
-    k = clipped_samples(drop.imu[cols].to_numpy(np.float64))
-    if not k.any():
-        return None
-    t = np.asarray(imu_t, np.float64)
-    tc = drop.imu["t"].to_numpy(np.float64)[k]
-    j = np.searchsorted(t[1:], tc - 1e-9)  # the step ending at each clipped sample
-    j = j[(j < t.size - 1) & np.isclose(t[1:][np.minimum(j, t.size - 2)], tc, atol=1e-6)]
-    if j.size == 0:
-        return None
-    out = np.zeros((t.size - 1, n_error))
-    out[j, ATT] += CLIP_ATTITUDE_SIGMA_RAD**2 / j.size
-    return out
-
-
 def imu_clipped(drop: Drop) -> dict:
     """The IMU samples at the sensor's range (:func:`clipped_samples`), per sensor: count and
     first/last time, s. Not yet modelled by the filter: a clipped rate loses attitude the
     error model does not carry (personnel tactical seed 3000: gyro x at 450 deg/s for 4
-    samples at the opening, then a 1 km coast and the gate lifted)."""
+    samples at the opening: 18 deg of attitude lost, a 1 km coast, the gate lifted). Exact
+    repeats of a quantised sensor's largest value read as clipped too."""
     out = {}
     for name, cols in (("gyro", ("dthx", "dthy", "dthz")), ("accel", ("dvx", "dvy", "dvz"))):
         if not set(cols) <= set(drop.imu.columns):
