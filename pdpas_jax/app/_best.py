@@ -14,7 +14,7 @@ from .._core.imu import SensorErrors
 from .._core.state import Imu, NavState
 from .._data.drop import Drop
 from .._data.fixes import fixes_from_drop
-from .._estimation.events import Events
+from .._estimation.events import Events, clipped_samples
 from .._estimation.multirate import max_decimation, mr_filter, mr_smooth
 from .._estimation.noise import (
     SensorPrior,
@@ -44,6 +44,35 @@ def _filter_fixes(drop: Drop, t_from: float):
     """The payload's own fixes after ``t_from`` (after exit the receiver no longer sees the
     re-broadcast), padded to a multiple of FIX_BUCKET with non-finite times."""
     return fixes_from_drop(drop, t_from, after=True, bucket=FIX_BUCKET)
+
+
+def own_fixes_from(events: Events, t_first: float) -> float:
+    """The time after which the receiver's fixes are the payload's own antenna's: after the
+    outage that follows exit (``events.gps_lost``, the last fix before it) where there is one,
+    else 0.5 s after the detected exit (or the record's start ``t_first``).
+
+    Until the load leaves, the receiver tracks the aircraft's re-broadcast antenna (metres from
+    the load: the antenna-to-load-station offset), and it loses that signal only as it leaves.
+    An exit detected early (a jumper's first steps to the door read as the exit) must not let
+    those re-broadcast fixes in as the payload's: measured on personnel seed 2002, 6 such fixes
+    pulled the smoothed start 2.3 m (consumer) from a 0.8 m initial condition.
+
+    A loss of lock more than `REBROADCAST_MAX_S` after the detected exit is not the exit's
+    (``detect_gps_acquisition`` takes the first gap after exit, which can be a dropout or
+    jamming minutes into the descent when the receiver kept lock through exit): the fixes
+    before it are the payload's own, and the 0.5 s rule stands."""
+    t_from = (events.exit if events.exit is not None else t_first) + 0.5
+    if events.gps_lost is not None and events.exit is not None:
+        lost = float(events.gps_lost)
+        if lost <= events.exit + REBROADCAST_MAX_S:
+            t_from = max(t_from, lost)
+    return t_from
+
+
+#: Longest span from the detected exit to the receiver's loss of the aircraft's re-broadcast
+#: that is read as the exit's own loss, s: an exit detected early (a jumper's steps to the
+#: door, 1.7 s on personnel seed 2002) precedes the real one by seconds, not minutes.
+REBROADCAST_MAX_S = 5.0
 
 
 GATE_FAILURE_FRACTION = 0.5  # above this share of rejected fixes the gate is lifted
@@ -150,8 +179,7 @@ def best_inputs(
     cov0 = _executables.call(
         "best_cov0", _cov0_jit, *sig, np.asarray(prior[1:], np.float64), n_error=BEST_N_ERROR
     )
-    t_from = events.exit if events.exit is not None else float(np.asarray(imu.t)[0])
-    fixes = _filter_fixes(drop, t_from + 0.5)
+    fixes = _filter_fixes(drop, own_fixes_from(events, float(np.asarray(imu.t)[0])))
     fixes, pos_floor = receiver_axes(fixes, ic.runin)
     if ic.runin is not None:
         fixes = correlated_fix_noise(fixes, ic.runin.correlated_m)
@@ -325,7 +353,24 @@ def run_best(
     sol = best_solution(inp, smooth, forward.fix_updates, gate_lifted)
     if noise_info is not None:
         sol.diagnostics["gps_noise_scale"] = noise_info
+    sol.diagnostics["imu_clipped"] = imu_clipped(drop)
     return sol
+
+
+def imu_clipped(drop: Drop) -> dict:
+    """The IMU samples at the sensor's range (:func:`clipped_samples`), per sensor: count and
+    first/last time, s. Not yet modelled by the filter: a clipped rate loses attitude the
+    error model does not carry (personnel tactical seed 3000: gyro x at 450 deg/s for 4
+    samples at the opening: 18 deg of attitude lost, a 1 km coast, the gate lifted). Exact
+    repeats of a quantised sensor's largest value read as clipped too."""
+    out = {}
+    for name, cols in (("gyro", ("dthx", "dthy", "dthz")), ("accel", ("dvx", "dvy", "dvz"))):
+        if not set(cols) <= set(drop.imu.columns):
+            continue
+        k = clipped_samples(drop.imu[list(cols)].to_numpy(np.float64))
+        t = drop.imu["t"].to_numpy(np.float64)[k]
+        out[name] = {"samples": int(k.sum()), "t": [float(t[0]), float(t[-1])] if k.any() else []}
+    return out
 
 
 def adapt_gps_noise(fixes, fix_updates):
