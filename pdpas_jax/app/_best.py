@@ -14,7 +14,7 @@ from .._core.imu import SensorErrors
 from .._core.state import Imu, NavState
 from .._data.drop import Drop
 from .._data.fixes import fixes_from_drop
-from .._estimation.events import Events, clipped_samples
+from .._estimation.events import Events
 from .._estimation.multirate import max_decimation, mr_filter, mr_smooth
 from .._estimation.noise import (
     SensorPrior,
@@ -353,24 +353,7 @@ def run_best(
     sol = best_solution(inp, smooth, forward.fix_updates, gate_lifted)
     if noise_info is not None:
         sol.diagnostics["gps_noise_scale"] = noise_info
-    sol.diagnostics["imu_clipped"] = imu_clipped(drop)
     return sol
-
-
-def imu_clipped(drop: Drop) -> dict:
-    """The IMU samples at the sensor's range (:func:`clipped_samples`), per sensor: count and
-    first/last time, s. Not yet modelled by the filter: a clipped rate loses attitude the
-    error model does not carry (personnel tactical seed 3000: gyro x at 450 deg/s for 4
-    samples at the opening: 18 deg of attitude lost, a 1 km coast, the gate lifted). Exact
-    repeats of a quantised sensor's largest value read as clipped too."""
-    out = {}
-    for name, cols in (("gyro", ("dthx", "dthy", "dthz")), ("accel", ("dvx", "dvy", "dvz"))):
-        if not set(cols) <= set(drop.imu.columns):
-            continue
-        k = clipped_samples(drop.imu[list(cols)].to_numpy(np.float64))
-        t = drop.imu["t"].to_numpy(np.float64)[k]
-        out[name] = {"samples": int(k.sum()), "t": [float(t[0]), float(t[-1])] if k.any() else []}
-    return out
 
 
 def adapt_gps_noise(fixes, fix_updates):
