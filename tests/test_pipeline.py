@@ -79,6 +79,12 @@ def test_cli_writes_the_contract_outputs(processed, sim):
         "position_error.png",
     ):
         assert (out / name).stat().st_size > 0, name
+    # --compare: the other method's table beside it, written in the same atomic step, its
+    # floats exactly round-tripping (as trajectory.csv's)
+    paper = pd.read_csv(out / "trajectory_paper.csv")
+    assert list(paper.columns[: len(TRAJECTORY_COLUMNS)]) == list(TRAJECTORY_COLUMNS)
+    assert len(paper) > 1000 and np.isfinite(paper[list(TRAJECTORY_COLUMNS)].to_numpy()).all()
+    assert not list(out.glob(".pdpas-*"))
 
 
 def test_summary_reports_events_steps_and_errors(processed, sim):

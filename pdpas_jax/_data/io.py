@@ -690,6 +690,7 @@ def write_solution(
     *,
     geojson: Mapping[str, Any] | None = None,
     epoch: float = 0.0,
+    tables: Mapping[str, pd.DataFrame] | None = None,
 ) -> Path:
     """Write a solution: ``trajectory.csv``, ``trajectory.parquet``, ``summary.json`` (and
     ``track.geojson``), atomically.
@@ -706,6 +707,9 @@ def write_solution(
             converted, non-finite floats become ``null`` (JSON has no NaN).
         geojson: optional GeoJSON mapping written as ``track.geojson``.
         epoch: s added to ``t`` so that the file is on the drop's absolute clock.
+        tables: further tables ``{file name: table}`` (``trajectory_paper.csv`` of
+            ``--compare``), written as they are (no epoch added) by the same writers, in the
+            same atomic step.
 
     Returns:
         ``out_dir`` as a Path.
@@ -727,6 +731,10 @@ def write_solution(
     }
     if geojson is not None:
         files["track.geojson"] = _json_writer(geojson)
+    for name, df in (tables or {}).items():
+        if name in files:
+            raise ValueError(f"write_solution: {name} is written by the solution itself")
+        files[name] = _table_writer(df)
 
     out = Path(out_dir)
     if not out.exists():

@@ -359,10 +359,8 @@ def write_outputs(
     frame, summary, range_figures, _ = write_range_outputs(out_dir, result, primary, summary, crs)
     report = write_report(out_dir, summary, [*range_figures, *figures], result.errors)
     summary["report"] = str(report)
-    write_solution(out_dir, frame, summary, geojson=geo, epoch=0.0)
-    for m, f in result.frames.items():
-        if m != primary:
-            f.to_csv(out_dir / f"trajectory_{m}.csv", index=False, float_format="%.10g")
+    others = {f"trajectory_{m}.csv": f for m, f in result.frames.items() if m != primary}
+    write_solution(out_dir, frame, summary, geojson=geo, epoch=0.0, tables=others)
     return report
 
 
