@@ -21,7 +21,9 @@ with MATLAB's ``fminunc``. This is that loop as an interactive tool:
 
 Output: a table of roll, pitch, yaw at each window start with their 1-sigma (Gauss-Newton,
 ``calibration.fit_euler_ic``) and the fit's wall time; ``--json`` writes
-``{"fits": [{"t0", "t1", "rpy_deg", "sigma_rpy_deg", "ms", ...}]}`` (times on the drop's
+``{"fits": [{"t0", "t1", "rpy_deg", "sigma_rpy_deg", "ms", "cpu_ms", ...}]}`` (``ms`` the
+fit's wall time, ``cpu_ms`` its CPU time over all threads: on a loaded machine the wall time
+counts the wait for a core; times on the drop's
 clock, like ``trajectory.csv``); ``--plot`` a figure of the fitted angles with their sigmas
 against the truth (or KTM attitude) where the drop has one, and the refit chain's INS run.
 """
@@ -262,10 +264,11 @@ def refit_drop(
                 prior_sigma_v_m_s=PRIOR_V_M_S,
             )
             exe = compiled.compile(problem)  # outside the fit's timing
-            t_fit = time.perf_counter()
+            t_fit, c_fit = time.perf_counter(), time.process_time()
             fit, seg = exe(problem)
             jax.block_until_ready((fit, seg))
             ms = (time.perf_counter() - t_fit) * 1e3
+            cpu_ms = (time.process_time() - c_fit) * 1e3  # all threads: a shared machine's
             entry.update(
                 rpy_deg=np.rad2deg(np.asarray(fit.rpy)).tolist(),
                 sigma_rpy_deg=np.rad2deg(np.asarray(fit.uncertainty.sigma[:3])).tolist(),
@@ -274,12 +277,13 @@ def refit_drop(
                 residual_rms_m_s=float(fit.rms),
                 iterations=int(fit.iterations),
                 ms=ms,
+                cpu_ms=cpu_ms,
             )
         else:
             seg = pj.mechanize(state, window, prep.errors, block_size=config.block_size)
             rpy0 = np.rad2deg(np.asarray(pj.rpy_from_quat(state.q_nb)))
             entry.update(
-                rpy_deg=rpy0.tolist(), sigma_rpy_deg=[math.nan] * 3, ms=0.0
+                rpy_deg=rpy0.tolist(), sigma_rpy_deg=[math.nan] * 3, ms=0.0, cpu_ms=0.0
             )  # coasting: the INS's angles, no fit
         if report:
             fits.append(entry)
