@@ -26,6 +26,7 @@ from .._estimation.step import DEFAULT_GATE_PROBABILITY
 from . import _executables
 from ._flight import gap_growth, gap_process_noise, process_noise_scale, scale_noise
 from ._initial import InitialConditions, runin_start, state_record
+from ._outage import MIN_OUTAGE_S, choose_outage_scale, scaled_noise, start_test
 from ._records import FIX_BUCKET, Solution, initial_rpy_deg, pad_imu, trim
 from ._sensor_model import noise_spec, sensor_prior
 from ._steps import StepLog
@@ -86,12 +87,14 @@ def _filter_and_smooth(
     noise,
     lever,
     errors,
+    sensor_rw=None,
     gate=True,
     decimation=BEST_DECIMATION,
     extra=None,
 ):
     """The best method's multi-rate filter and smoother (the state size follows ``cov0``;
-    ``extra``: ``mr_filter``'s ``process_extra``, for bridged IMU gaps)."""
+    ``sensor_rw``: ``mr_filter``'s, the scale-factor and misalignment walk of the adapted outage
+    model, ``_outage``; ``extra``: ``mr_filter``'s ``process_extra``, for bridged IMU gaps)."""
 
     forward = mr_filter(
         initial,
@@ -101,6 +104,7 @@ def _filter_and_smooth(
         noise,
         lever,
         errors=errors,
+        sensor_rw=sensor_rw,
         gate_probability=DEFAULT_GATE_PROBABILITY if gate else None,
         decimation=decimation,
         process_extra=extra,
@@ -338,7 +342,9 @@ def run_best(
     """Error-state EKF (27 states: scale factors and misalignments too; multi-rate covariance)
     with GPS blending after exit, then the fixed-interval smoother."""
     inp = best_inputs(drop, imu, ic, errors, bias_sigma, events)
-    args = (inp.initial, inp.cov0, inp.imu, inp.fixes, inp.noise, inp.lever, inp.errors)
+    prior = np.sqrt(np.diagonal(np.asarray(inp.cov0))[15:])
+    _, walk0 = scaled_noise(inp.noise, prior, 1.0)  # zero walk: one program for every pass
+    args = (inp.initial, inp.cov0, inp.imu, inp.fixes, inp.noise, inp.lever, inp.errors, walk0)
     dec = max_decimation(np.asarray(inp.imu.t)[: inp.n], inp.fixes.t, BEST_DECIMATION)
     # Flights only for now: a campaign's batched drops (_campaign) run one pass, and a drop
     # must give the same solution alone and in a campaign.
@@ -350,10 +356,42 @@ def run_best(
         dec,
         adapt=drop.settings.kind == "flight",
     )
+    outage = None
+    if drop.settings.kind == "drop":
+        forward, smooth, outage = adapt_outage(log, _run_filter, args, dec, inp, (forward, smooth),
+                                               gate_lifted)  # fmt: skip
     sol = best_solution(inp, smooth, forward.fix_updates, gate_lifted)
     if noise_info is not None:
         sol.diagnostics["gps_noise_scale"] = noise_info
+    if outage is not None:
+        sol.diagnostics["outage_model"] = outage
     return sol
+
+
+def adapt_outage(log: StepLog, run, args: tuple, dec: int, inp: BestInputs, first, gate_lifted):
+    """The pass of the outage model adapted to the drop (``_outage``): ``(forward, smooth,
+    info)``, ``first`` (the datasheet model's pass) where the start test passes or there is
+    no outage before the first fix (``info`` None then). ``args``: :func:`_filter_and_smooth`'s
+    positional arguments, the noise model at 4 and the sensor walk at 7."""
+    t_fix = np.asarray(inp.fixes.t)
+    t_fix = t_fix[np.isfinite(t_fix)]
+    if t_fix.size == 0 or t_fix.min() - float(np.asarray(inp.imu.t)[0]) < MIN_OUTAGE_S:
+        return *first, None
+    cov0 = np.diagonal(np.asarray(inp.cov0))
+    prior_var, prior_sensor = cov0[:3], np.sqrt(cov0[15:])
+
+    def test(smooth):
+        move = np.asarray(smooth.correction[0, :3])
+        return start_test(move, prior_var, np.square(np.asarray(smooth.sigma[0, :3])))
+
+    def evaluate(alpha):
+        noise, walk = scaled_noise(args[4], prior_sensor, alpha)
+        out = log.run(f"best: EKF + RTS again, outage model x{alpha:.3g}", run, *args[:4],
+                      noise, *args[5:7], walk, gate=not gate_lifted, decimation=dec)  # fmt: skip
+        return out, *test(out[1])
+
+    (forward, smooth), alpha, info = choose_outage_scale(evaluate, (first, *test(first[1])))
+    return forward, smooth, info
 
 
 def adapt_gps_noise(fixes, fix_updates):
