@@ -342,10 +342,7 @@ def run_best(
     """Error-state EKF (27 states: scale factors and misalignments too; multi-rate covariance)
     with GPS blending after exit, then the fixed-interval smoother."""
     inp = best_inputs(drop, imu, ic, errors, bias_sigma, events)
-    prior = np.sqrt(np.diagonal(np.asarray(inp.cov0))[15:])
-    _, walk0 = scaled_noise(inp.noise, prior, 1.0)  # zero walk: one program for every pass
-    args = (inp.initial, inp.cov0, inp.imu, inp.fixes, inp.noise, inp.lever, inp.errors, walk0)
-    dec = max_decimation(np.asarray(inp.imu.t)[: inp.n], inp.fixes.t, BEST_DECIMATION)
+    args, dec = best_args(inp)
     # Flights only for now: a campaign's batched drops (_campaign) run one pass, and a drop
     # must give the same solution alone and in a campaign.
     forward, smooth, gate_lifted, noise_info = _passes(
@@ -356,11 +353,10 @@ def run_best(
         dec,
         adapt=drop.settings.kind == "flight",
     )
-    outage = None
+    fix_updates, outage = forward.fix_updates, None
     if drop.settings.kind == "drop":
-        forward, smooth, outage = adapt_outage(log, _run_filter, args, dec, inp, (forward, smooth),
-                                               gate_lifted)  # fmt: skip
-    sol = best_solution(inp, smooth, forward.fix_updates, gate_lifted)
+        smooth, fix_updates, outage = adapt_outage(log, inp, (smooth, fix_updates), gate_lifted)
+    sol = best_solution(inp, smooth, fix_updates, gate_lifted)
     if noise_info is not None:
         sol.diagnostics["gps_noise_scale"] = noise_info
     if outage is not None:
@@ -368,15 +364,27 @@ def run_best(
     return sol
 
 
-def adapt_outage(log: StepLog, run, args: tuple, dec: int, inp: BestInputs, first, gate_lifted):
-    """The pass of the outage model adapted to the drop (``_outage``): ``(forward, smooth,
-    info)``, ``first`` (the datasheet model's pass) where the start test passes or there is
-    no outage before the first fix (``info`` None then). ``args``: :func:`_filter_and_smooth`'s
-    positional arguments, the noise model at 4 and the sensor walk at 7."""
+def best_args(inp: BestInputs) -> tuple[tuple, int]:
+    """The positional arguments of :func:`_filter_and_smooth` for a drop's inputs (the sensor
+    walk zero: the datasheet model; one program for every pass of :func:`adapt_outage`) and
+    the decimation."""
+    prior = np.sqrt(np.diagonal(np.asarray(inp.cov0))[15:])
+    _, walk0 = scaled_noise(inp.noise, prior, 1.0)
+    args = (inp.initial, inp.cov0, inp.imu, inp.fixes, inp.noise, inp.lever, inp.errors, walk0)
+    return args, max_decimation(np.asarray(inp.imu.t)[: inp.n], inp.fixes.t, BEST_DECIMATION)
+
+
+def adapt_outage(log: StepLog, inp: BestInputs, first, gate_lifted: bool):
+    """The outage model adapted to the drop (``_outage``): ``(smooth, fix_updates, info)`` of
+    the chosen pass; ``first``, ``(smooth, fix_updates)`` of the datasheet model's pass, where
+    the start test passes, and with ``info`` None where there is no outage before the first
+    fix. Shared by :func:`run_best` and the campaign (``_campaign``), so that a drop gives the
+    same solution alone and in a campaign."""
     t_fix = np.asarray(inp.fixes.t)
     t_fix = t_fix[np.isfinite(t_fix)]
     if t_fix.size == 0 or t_fix.min() - float(np.asarray(inp.imu.t)[0]) < MIN_OUTAGE_S:
         return *first, None
+    args, dec = best_args(inp)
     cov0 = np.diagonal(np.asarray(inp.cov0))
     prior_var, prior_sensor = cov0[:3], np.sqrt(cov0[15:])
 
@@ -385,13 +393,15 @@ def adapt_outage(log: StepLog, run, args: tuple, dec: int, inp: BestInputs, firs
         return start_test(move, prior_var, np.square(np.asarray(smooth.sigma[0, :3])))
 
     def evaluate(alpha):
-        noise, walk = scaled_noise(args[4], prior_sensor, alpha)
-        out = log.run(f"best: EKF + RTS again, outage model x{alpha:.3g}", run, *args[:4],
-                      noise, *args[5:7], walk, gate=not gate_lifted, decimation=dec)  # fmt: skip
-        return out, *test(out[1])
+        noise, walk = scaled_noise(inp.noise, prior_sensor, alpha)
+        forward, smooth = log.run(
+            f"best: EKF + RTS again, outage model x{alpha:.3g}", _run_filter, *args[:4], noise,
+            *args[5:7], walk, gate=not gate_lifted, decimation=dec,
+        )  # fmt: skip
+        return (smooth, forward.fix_updates), *test(smooth)
 
-    (forward, smooth), alpha, info = choose_outage_scale(evaluate, (first, *test(first[1])))
-    return forward, smooth, info
+    (smooth, fix_updates), _, info = choose_outage_scale(evaluate, (first, *test(first[0])))
+    return smooth, fix_updates, info
 
 
 def adapt_gps_noise(fixes, fix_updates):

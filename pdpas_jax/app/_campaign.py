@@ -50,7 +50,14 @@ from .._core.errors import DropError
 from .._data.drop import Drop
 from .._data.io import load_drop, write_solution
 from .._estimation.gps import pad_fixes
-from ._best import BestInputs, _filter_and_smooth, best_inputs, best_solution, gate_failed
+from ._best import (
+    BestInputs,
+    _filter_and_smooth,
+    adapt_outage,
+    best_inputs,
+    best_solution,
+    gate_failed,
+)
 from ._campaign_report import campaign_table, spread_table, write_campaign_report
 from ._fit import run_fit
 from ._memory import check_memory
@@ -94,7 +101,8 @@ def request_cpu_devices(n: int | None = None) -> None:
 def _one_drop(args, gate: bool):
     """Filter and smoother for one drop; only what :func:`best_solution` reads comes back."""
     forward, smooth = _filter_and_smooth(*args, gate=gate)
-    return smooth._replace(correction=None, cov=None), forward.fix_updates
+    # the first sample's correction: the start test of the adapted outage model (adapt_outage)
+    return smooth._replace(correction=smooth.correction[:1], cov=None), forward.fix_updates
 
 
 _COMPILED: dict[tuple, Callable] = {}
@@ -382,6 +390,17 @@ def process_campaign(
         timings["filter + smoother without the gate"] = time.perf_counter() - t2
         say(f"  gate lifted for {len(retry)} drop(s): {', '.join(retry)}")
 
+    # The outage model adapted to each drop (_best.adapt_outage): a drop whose start test fails
+    # is run again on its own, as `pdpas process` runs it.
+    t4 = time.perf_counter()
+    outage = {}
+    for name, (drop, _, inp, log) in prepared.items():
+        if drop.settings.kind == "drop":
+            smooth, updates, lifted = outputs[name]
+            smooth, updates, outage[name] = adapt_outage(log, inp, (smooth, updates), lifted)
+            outputs[name] = (smooth, updates, lifted)
+    timings["outage model adapted"] = time.perf_counter() - t4
+
     t3 = time.perf_counter()
     results: dict[str, ProcessResult] = {}
     for name, (drop, prep, inp, log) in prepared.items():
@@ -389,6 +408,8 @@ def process_campaign(
         smooth = jax.tree.map(jnp.asarray, smooth)
         try:
             sols = {"best": best_solution(inp, smooth, updates, lifted)}
+            if outage.get(name) is not None:
+                sols["best"].diagnostics["outage_model"] = outage[name]
             if "fit" in methods:
                 sols["fit"] = run_fit(drop, prep, log)
             results[name] = finish_drop(drop, prep, sols, log)

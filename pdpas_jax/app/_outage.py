@@ -121,7 +121,9 @@ def choose_outage_scale(evaluate: Callable[[float], tuple[Any, float, float]], f
     """
     result1, nis1, m2ll1 = first
     lo, hi = START_TEST_BAND
-    trace = [{"scale": 1.0, "start_nis": nis1, "m2ll": m2ll1}]
+    # rounded: the summary's numbers, equal alone and in a campaign (whose batched first pass
+    # differs in the last bits)
+    trace = [{"scale": 1.0, "start_nis": _r(nis1), "m2ll": _r(m2ll1)}]
     info = {
         "source": "maximum likelihood of the start prior against the descent through the "
         "outage (smoothed start move), scale on the in-run sensor error process",
@@ -138,10 +140,14 @@ def choose_outage_scale(evaluate: Callable[[float], tuple[Any, float, float]], f
         if alpha == trace[-1]["scale"]:
             break
         result, nis, m2ll = evaluate(alpha)
-        trace.append({"scale": alpha, "start_nis": nis, "m2ll": m2ll})
+        trace.append({"scale": alpha, "start_nis": _r(nis), "m2ll": _r(m2ll)})
         if not m2ll < best[0]:
             break
         best = (m2ll, alpha, result)
     if m2ll1 - best[0] < LR_MIN:
         return result1, 1.0, {**info, "scale": 1.0, "adapted": False}
     return best[2], best[1], {**info, "scale": best[1], "adapted": True}
+
+
+def _r(x: float) -> float:
+    return float(f"{x:.4g}")
