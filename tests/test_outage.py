@@ -33,7 +33,7 @@ def test_scale_rises_when_the_sensor_wanders_more_than_its_spec():
     chosen = np.array([_chosen(model, 30.0 * model, s) for s in range(40)])
     assert np.all(chosen >= 1.0)
     assert np.mean(chosen > 1.0) >= 0.6  # the 3-dof start test misses a third of the draws
-    assert np.median(chosen) >= 16.0
+    assert np.median(chosen) >= 4.0
 
 
 def test_scale_falls_when_the_sensor_is_quieter_than_its_spec():

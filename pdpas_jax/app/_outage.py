@@ -41,8 +41,9 @@ scaling it changed nothing measurable (16x: coverage 46 % -> 43 %).
 The search (:func:`choose_outage_scale`): the datasheet model (``alpha = 1``) stands unless
 its start test fails, the start move's NIS ``sum d^2 / (P_p - P_s)`` outside the two-sided
 95 % band of a chi-square of 3 degrees of freedom; then ``alpha`` steps by 4 in the failing
-direction while the likelihood falls, within :data:`SCALE_BOUNDS`, and is kept only if it
-beats the datasheet model by a likelihood-ratio test (:data:`LR_MIN`). A drop whose start test
+direction while the likelihood falls, within :data:`SCALE_BOUNDS`; the scale nearest 1 inside
+the 95 % likelihood interval of that search is taken, and only where the best scale beats the
+datasheet model by a likelihood-ratio test (:data:`LR_MIN`). A drop whose start test
 passes costs no extra pass; one that fails, one to three.
 """
 
@@ -133,7 +134,7 @@ def choose_outage_scale(evaluate: Callable[[float], tuple[Any, float, float]], f
     if not (math.isfinite(nis1) and math.isfinite(m2ll1)) or lo <= nis1 <= hi:
         return result1, 1.0, {**info, "scale": 1.0, "adapted": False}
     step = SCALE_STEP if nis1 > hi else 1.0 / SCALE_STEP
-    best = (m2ll1, 1.0, result1)
+    passes = [(m2ll1, 1.0, result1)]
     alpha = 1.0
     while True:
         alpha = min(max(alpha * step, SCALE_BOUNDS[0]), SCALE_BOUNDS[1])
@@ -141,12 +142,18 @@ def choose_outage_scale(evaluate: Callable[[float], tuple[Any, float, float]], f
             break
         result, nis, m2ll = evaluate(alpha)
         trace.append({"scale": alpha, "start_nis": _r(nis), "m2ll": _r(m2ll)})
-        if not m2ll < best[0]:
+        passes.append((m2ll, alpha, result))
+        if not m2ll < min(p[0] for p in passes[:-1]):
             break
-        best = (m2ll, alpha, result)
-    if m2ll1 - best[0] < LR_MIN:
+    best = min(p[0] for p in passes)
+    if m2ll1 - best < LR_MIN:
         return result1, 1.0, {**info, "scale": 1.0, "adapted": False}
-    return best[2], best[1], {**info, "scale": best[1], "adapted": True}
+    # The likelihood over one drop's start is flat near its minimum (3 degrees of freedom):
+    # the scale taken is the one nearest the datasheet model inside the 95 % likelihood
+    # interval, the least adaptation the data asks for (measured: the grid's minimum at 16
+    # where 4 was within 0.6 made the consumer vertical 0.3 -> 2.5 m on two drops).
+    m2ll, alpha, result = next(p for p in passes if p[0] - best < LR_MIN)
+    return result, alpha, {**info, "scale": alpha, "adapted": True}
 
 
 def _r(x: float) -> float:
