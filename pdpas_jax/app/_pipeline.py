@@ -53,13 +53,12 @@ from .._data.fixes import imu_from_drop, origin_of
 from .._data.gaps import bridge_gaps
 from .._data.io import load_drop, write_solution
 from .._estimation.events import Events
-from .._estimation.multirate import max_decimation
 from .._estimation.noise_id import CONSUMER_MEMS_DEFAULT
 from . import _executables
 from ._analysis import error_analysis
 from ._best import (
-    BEST_DECIMATION,
     _filter_and_smooth_jit,
+    best_args,
     best_inputs,
     run_best,
     run_best_flight,
@@ -223,8 +222,7 @@ def _compile_best_ahead(drop: Drop, imu, events: Events) -> None:
         inp = best_inputs(drop, imu, ic, errors, bias_sigma, events)
     except Exception:  # an input problem: run_best reports it, with the real inputs
         return
-    args = (inp.initial, inp.cov0, inp.imu, inp.fixes, inp.noise, inp.lever, inp.errors)
-    dec = max_decimation(np.asarray(inp.imu.t)[: inp.n], inp.fixes.t, BEST_DECIMATION)
+    args, dec = best_args(inp)  # run_best's first pass, the same program
     _executables.compile_ahead(
         "best_filter_and_smooth", _filter_and_smooth_jit, *args, gate=True, decimation=dec
     )
