@@ -389,8 +389,9 @@ def adapt_outage(log: StepLog, inp: BestInputs, first, gate_lifted: bool):
     prior_var, prior_sensor = cov0[:3], np.sqrt(cov0[15:])
 
     def test(smooth):
-        move = np.asarray(smooth.correction[0, :3])
-        return start_test(move, prior_var, np.square(np.asarray(smooth.sigma[0, :3])))
+        # whole arrays to the host (no eager slicing programs); on a CPU no copy
+        move = np.asarray(smooth.correction)[0, :3]
+        return start_test(move, prior_var, np.square(np.asarray(smooth.sigma)[0, :3]))
 
     def evaluate(alpha):
         noise, walk = scaled_noise(inp.noise, prior_sensor, alpha)
