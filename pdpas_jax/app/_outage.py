@@ -32,9 +32,10 @@ shock (several g) and the canopy's 1 g weigh a scale factor differently, and a c
 fitted on the descent is carried back through the shock. Measured on simulated drops (pre-GPS
 RMS horizontal / vertical, 2-sigma coverage; personnel consumer seed 2000 and guided consumer
 seed 1001, datasheet model 2.15 / 2.45 m, 46 % and 1.87 / 0.76 m, 90 %): the bias walk alone
-does not make the outage honest (64x: 3.17 / 1.72 m, 74 %); at 4x with the walk of all four
-sensor terms 3.44 / 1.25 m, 100 % and 3.01 / 1.08 m, 91 %; with the accelerometer scale factors'
-alone 2.34 / 1.48 m, 78 % and 1.88 / 0.85 m, 90 % (the gyro terms' walks alone: worse on both).
+does not make the outage honest (seed 2000 at 64x: 3.17 / 1.72 m, 74 %); at 4x with the walk
+of all four sensor terms 3.44 / 1.25 m, 100 % and 3.01 / 1.08 m, 91 %; with the accelerometer
+scale factors' alone 2.34 / 1.48 m, 78 % and 1.88 / 0.85 m, 90 % (the gyro terms' walks alone:
+worse on both).
 White noise (ARW, VRW) is left alone: a motionless span or the datasheet gives it well, and
 scaling it changed nothing measurable (16x: coverage 46 % -> 43 %).
 
@@ -45,6 +46,13 @@ direction while the likelihood falls, within :data:`SCALE_BOUNDS`; the scale nea
 the 95 % likelihood interval of that search is taken, and only where the best scale beats the
 datasheet model by a likelihood-ratio test (:data:`LR_MIN`). A drop whose start test
 passes costs no extra pass; one that fails, one to three.
+
+Limits. The test sees an inconsistency between the start prior and the descent wherever it
+arises: in the aircraft phase (first motion to exit) or in the start prior's own sigma as well
+as in the outage, and answers each with the outage's in-run process. Measured on the accuracy
+study (experiments/results/accuracy*.json): consumer coverage 82.7 -> 91.0 % (seeds 2000) and
+83.2 -> 91.1 % (3000), but the consumer personnel vertical of seeds 1000 0.75 -> 1.13 m (one
+drop 0.27 -> 1.52 m, its start test failing while its outage was right).
 """
 
 from __future__ import annotations
@@ -61,8 +69,9 @@ from .._estimation.noise import BIAS_RW_INFLATION
 
 #: Bounds on the scale (variance). Below: the datasheet's own instability, i.e. the bias walk's
 #: inflation undone (``BIAS_RW_INFLATION``); never quieter than the datasheet. Above: 64 (the
-#: bias walk 8x in density, 24x the datasheet's figure), where the outage holds almost no
-#: information from the descent any more (measured: the start then keeps its prior).
+#: bias walk 8x in density, 24x the datasheet's figure), where the outage holds little
+#: information from the descent any more (measured on cds tactical seed 1000: the start test's
+#: NIS falls from 2.8 to 0.1).
 SCALE_BOUNDS = (1.0 / BIAS_RW_INFLATION**2, 64.0)
 SCALE_STEP = 4.0  # factor between the scales tried
 #: The start test's band: chi-square of 3 degrees of freedom, 2.5 % and 97.5 %.
@@ -70,8 +79,8 @@ START_TEST_BAND = (0.216, 9.348)
 #: ``m2ll(1) - m2ll(alpha)`` needed to leave the datasheet model: chi-square of 1 degree of
 #: freedom, 95 % (one scalar fitted).
 LR_MIN = 3.84
-#: Time over which the scale-factor and misalignment walk spreads each by its prior 1-sigma
-#: at ``alpha = 2``, s (the bias instabilities' correlation time of ``NoiseSpec``).
+#: Time over which the accelerometer scale-factor walk spreads each by its prior 1-sigma at
+#: ``alpha = 2``, s (the bias instabilities' correlation time of ``NoiseSpec``).
 SENSOR_WALK_TIME_S = 100.0
 #: Shortest span from the filter's start to the first fix for the test to mean anything, s:
 #: without an outage the fixes decide the start, not the outage model.
