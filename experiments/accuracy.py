@@ -184,7 +184,10 @@ def one_drop(scenario: str, preset: str, seed: int, receiver: str = RECEIVER) ->
     row.update(_start_errors(result, sim.drop))
     row.update(start_update(row))
     row.update(_coverage(result))
-    row["gate_lifted"] = bool(result.summary["methods"]["best"]["diagnostics"].get("gate_lifted"))
+    diag = result.summary["methods"]["best"]["diagnostics"]
+    row["gate_lifted"] = bool(diag.get("gate_lifted"))
+    # the outage model's scale fitted to the drop (1: the datasheet model; nan: not tested)
+    row["outage_scale"] = float((diag.get("outage_model") or {}).get("scale", float("nan")))
     row["best_seconds"] = sum(s["seconds"] for s in log.steps if s["step"].startswith("best:"))
     return row
 
