@@ -21,7 +21,7 @@ def strapdown(
     *,
     backward: bool = False,
     method: Method = "parallel",
-    block_size: int = 1024,
+    block_size: int = 2048,
     iterations: int = 3,
 ) -> NavState:
     """Strapdown INS trajectory from an initial state and IMU increments (pure, traceable).
@@ -41,7 +41,7 @@ def strapdown(
         method: ``"parallel"`` (default; blocked Picard iteration with associative scans) or
             ``"sequential"`` (``lax.scan``, one step at a time: the reference).
         block_size, iterations: the parallel method's block length in steps (a multiple of
-            32; about 5 s of samples is right, see ``auto_block_size``) and its Picard
+            32; 5-10 s of samples is right, see ``auto_block_size``) and its Picard
             iterations (static).
 
     Returns:
@@ -74,6 +74,9 @@ def strapdown(
 _strapdown_jit = jax.jit(
     strapdown, static_argnames=("backward", "method", "block_size", "iterations")
 )
+
+
+MECHANIZE_BLOCK_SECONDS = 10.24  # mechanize's blocks: 2048 steps at 200 Hz (auto_block_size: 5 s)
 
 
 def auto_block_size(dt: float, seconds: float = 5.0) -> int:
@@ -145,8 +148,10 @@ def mechanize(
 ) -> NavState:
     """Validated, compiled :func:`strapdown` (compiles once per input shape and options).
 
-    ``block_size=None`` picks about 5 s of samples per parallel block (a multiple of 32),
-    where two Picard iterations reproduce the sequential reference to well below a millimetre.
+    ``block_size=None`` picks about 10 s of samples (2048 at 200 Hz; a multiple of 32) per
+    parallel block, where the three Picard iterations reproduce the sequential reference to
+    well below a millimetre (``MECHANIZE_BLOCK_SECONDS``; fewer, larger blocks run the chain
+    over blocks and its derivatives faster than 5 s ones, ``bench_mechanization.py``).
 
     Raises:
         ValueError: for inputs of the wrong shape or dtype, non-finite values or time that
@@ -154,7 +159,8 @@ def mechanize(
     """
     validate_inputs(initial, imu)
     if block_size is None:
-        block_size = auto_block_size(float(np.median(np.diff(np.asarray(imu.t)))))
+        dt = float(np.median(np.diff(np.asarray(imu.t))))
+        block_size = auto_block_size(dt, MECHANIZE_BLOCK_SECONDS)
     t_start = imu.t[-1] if backward else imu.t[0]
     initial = initial._replace(t=jnp.asarray(t_start, jnp.float64))
     return _strapdown_jit(
