@@ -23,7 +23,8 @@ first iterate is the block's start state, so the first solve has constant Earth 
 evaluated once per block (as scalars), the Magnus series reduces to its first term (parallel
 rotation vectors commute), and two sweeps of the Coriolis recursion (coupling ``2 OMEGA_IE T``)
 absorb the velocity change within the block. Later iterations re-evaluate every term per step
-and make two sweeps too, except the last, which makes one (its velocity guess is close). The
+and make one sweep, their velocity guess being already close, or two in the middle iterations
+of blocks longer than 1024 steps (the last iteration always makes one). The
 remaining couplings (Schuler ``(g / R) T^2``, vertical ``(2 g / R) T^2``, transport rate) are
 below 2e-4 for a 10 s block, so three iterations reproduce the sequential reference to a
 fraction of a millimetre and 1e-6 m/s over ten minutes (tested). The sine and cosine of
@@ -39,7 +40,9 @@ Performance notes (2-core CPU, XLA; measured with ``experiments/bench_mechanizat
   sequential reference (max relative difference 3e-9 instead of 1e-8 with 10 s blocks on the
   benchmark's 10-minute record), which is what lets the default blocks be 10 s (2048 steps at
   200 Hz) instead of 5 s: fewer, larger kernels in the chain over blocks, the forward ~9 % and
-  value_and_grad ~25 % less CPU (A/B in one process, Dec 2026).
+  value_and_grad ~25 % less CPU (A/B in one process, Dec 2026). The extra sweep costs
+  forward-mode derivatives (``jacfwd``, 3 tangents) 10-15 %, so blocks of 1024 steps or
+  fewer (the joint fit's and the paper path's) keep one sweep.
 
 * The block loop runs ``n / block_size`` times, and its cost is the number and size of the
   kernels inside it, so everything independent of the block's start state (the body prefix
@@ -240,10 +243,14 @@ def _velocity_sweeps(v0, dv_known, coriolis, dt, v_c, sign: float, sweeps: int):
     return v, v_other
 
 
-def _solve_block(start: NavState, dt: Array, t_rel: Array, w, iterations: int, sign: float):
+def _solve_block(
+    start: NavState, dt: Array, t_rel: Array, w, iterations: int, sign: float, middle_sweeps: int
+):
     """Picard iteration of one block: ``sign`` +1 forward from its start state, -1 backward
     from its end state (steps newest first). Returns v, lat, lon, h and the rotation vectors
-    of the navigation-frame factor N at the block's steps (v and N as component tuples)."""
+    of the navigation-frame factor N at the block's steps (v and N as component tuples).
+    ``middle_sweeps``: Coriolis sweeps of the iterations between the first (two) and the last
+    (one)."""
     forward = sign > 0
     lat0, h0, v0 = start.lat_rad, start.h_m, tuple(start.v_n)
     sin0, cos0 = jnp.sin(lat0), jnp.cos(lat0)
@@ -264,9 +271,7 @@ def _solve_block(start: NavState, dt: Array, t_rel: Array, w, iterations: int, s
         dv_sf = _qrotate(_quat_exp_small(n_at), u)
         dv_sf = _sub(dv_sf, _scale(_cross(zeta, dv_sf), 0.5))
         dv_known = (dv_sf[0], dv_sf[1], dv_sf[2] + g * dt)  # and gravity
-        # Two sweeps except in the last iteration: the next iteration's Coriolis and
-        # transport terms start from a velocity whose own Coriolis term is converged.
-        sweeps = 2 if m < iterations - 1 or m == 0 else 1
+        sweeps = 2 if m == 0 else (middle_sweeps if m < iterations - 1 else 1)
         v, v_other = _velocity_sweeps(v0, dv_known, coriolis, dt, v_g, sign, sweeps)
         v_mean_dt = _scale(_add(v_other, v), 0.5 * dt)
         h = h0 - sign * _cumsum(v_mean_dt[2])
@@ -315,6 +320,10 @@ def parallel_strapdown(
     if block_size % _ROW:
         raise ValueError(f"block_size must be a multiple of {_ROW}, got {block_size}")
     sign = -1.0 if backward else 1.0
+    # Blocks longer than 1024 steps (the 10 s default at 200 Hz) need the middle iterations'
+    # second Coriolis sweep to stay within 1e-8 of the sequential reference; shorter ones do
+    # without it (it would cost their forward-mode derivatives ~15 %).
+    middle_sweeps = 2 if block_size > 1024 else 1
     order = slice(None, None, -1) if backward else slice(None)
     n = steps.dt.shape[0]
     dt = _pad_blocks(steps.dt[order], block_size)  # (n_blocks, L)
@@ -326,7 +335,9 @@ def parallel_strapdown(
     @jax.checkpoint  # reverse mode keeps only each block's start state, and recomputes
     def block(state: NavState, xs):
         dt_b, t_rel_b, w_b, body_b = xs
-        v, lat, lon, h, theta = _solve_block(state, dt_b, t_rel_b, w_b, iterations, sign)
+        v, lat, lon, h, theta = _solve_block(
+            state, dt_b, t_rel_b, w_b, iterations, sign, middle_sweeps
+        )
         last = lambda x: tuple(c[-1] for c in x)  # noqa: E731
         q_end = _qmul(_quat_exp_small(last(theta)), _qmul(tuple(state.q_nb), last(body_b)))
         q_end, v_end = jnp.stack(_qnormalize(q_end)), jnp.stack(last(v))
