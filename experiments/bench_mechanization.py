@@ -2,7 +2,8 @@
 parallel-in-time default (b), forward and value_and_grad of a velocity loss, for 1e4, 1e5 and
 1e6 samples at 200 Hz, single trajectories and vmapped batches of 64; and, on one 10-minute
 200 Hz record, both against a scalar numba loop of the same algorithm
-(``_numba_strapdown.py``, checked equal to ``pj.mechanize``), with the first call of a fresh
+(``_numba_strapdown.py``, checked equal to ``pj.mechanize``), the gradient also by forward
+mode (3 ``jvp``, as the calibration fits' ``jacfwd``), with the first call of a fresh
 process with no compilation cache; and the floor of any blocked scheme built on the per-sample
 step: one exact pass vectorised over blocks of 120 steps, started from the numba loop's own
 block start states (``exact_pass_over_blocks``).
@@ -82,6 +83,21 @@ def make_functions(method: str):
         "value_and_grad": jax.jit(jax.vmap(grad, in_axes=(None, 0, 0))),
     }
     return single, batch
+
+
+def forward_mode_value_and_grad(method: str):
+    """The loss of :func:`make_functions` and its gradient by forward mode: one ``jvp`` per
+    parameter (3, vmapped), as the calibration fits differentiate (``jacfwd``)."""
+
+    def loss(gyro_bias, s0, imu):
+        errors = pj.SensorErrors.zeros()._replace(gyro_bias=gyro_bias)
+        return jnp.mean(jnp.sum(pj.strapdown(s0, imu, errors, method=method).v_n ** 2, axis=-1))
+
+    def value_and_grad(gyro_bias, s0, imu):
+        tangent = lambda t: jax.jvp(lambda b: loss(b, s0, imu), (gyro_bias,), (t,))  # noqa: E731
+        return jax.vmap(tangent, out_axes=(None, 0))(jnp.eye(gyro_bias.shape[0]))
+
+    return jax.jit(value_and_grad)
 
 
 def lower_compile_cpu(fn, *args) -> dict:
@@ -382,15 +398,18 @@ def main() -> None:
     load_start = os.getloadavg()
     seq, _ = make_functions("sequential")
     par, _ = make_functions("parallel")
+    par_fwd_grad = forward_mode_value_and_grad("parallel")
     compile_cpu = {
         "parallel forward": lower_compile_cpu(par["forward"], s0, imu),
         "parallel value_and_grad": lower_compile_cpu(par["value_and_grad"], zero, s0, imu),
+        "parallel forward-mode value and gradient": lower_compile_cpu(par_fwd_grad, zero, s0, imu),
         "sequential forward": lower_compile_cpu(seq["forward"], s0, imu),
     }
     print("trace/lower and compile, CPU seconds:", json.dumps(compile_cpu, indent=1))
     t_seq, c_seq = median_wall_cpu(lambda: seq["forward"](s0, imu), repeats)
     t_par, c_par = median_wall_cpu(lambda: par["forward"](s0, imu), repeats)
     t_grad, c_grad = median_wall_cpu(lambda: par["value_and_grad"](zero, s0, imu), repeats)
+    t_fgrad, c_fgrad = median_wall_cpu(lambda: par_fwd_grad(zero, s0, imu), repeats)
     t_seq_grad, c_seq_grad = median_wall_cpu(lambda: seq["value_and_grad"](zero, s0, imu), repeats)
     ref = numba_reference(s0, imu, repeats)
     agreement, floor = {}, None
@@ -410,6 +429,7 @@ def main() -> None:
         ("parallel", "forward", t_par, c_par),
         ("sequential", "value_and_grad", t_seq_grad, c_seq_grad),
         ("parallel", "value_and_grad", t_grad, c_grad),
+        ("parallel", "forward-mode value and gradient (3 jvp)", t_fgrad, c_fgrad),
         *((("numba", "forward", t_numba, c_numba),) if ref is not None else ()),
         *(
             (
@@ -458,6 +478,16 @@ def main() -> None:
         target("parallel speed-up over sequential (10 min)", t_seq / t_par, 10.0, "x", False),
         target(
             "value_and_grad time / forward time (parallel, 10 min)", t_grad / t_par, 4.0, "x", True
+        ),
+        target(
+            "value_and_grad CPU / forward CPU (parallel, 10 min)", c_grad / c_par, 4.0, "x", True
+        ),
+        target(
+            "forward-mode value and gradient (3 jvp, as the fits' jacfwd) CPU / forward CPU",
+            c_fgrad / c_par,
+            4.0,
+            "x",
+            True,
         ),
         target(
             "first call, fresh process, no compilation cache (parallel forward, 10 min)",
