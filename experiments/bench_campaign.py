@@ -40,11 +40,15 @@ the streaming estimator in < 20 ms (>= 50x real time), compiled once.
 
     .venv/bin/python experiments/bench_campaign.py [--drops 100] [--loop-drops 100]
 
+``--drops 0`` runs the streaming and short-drop parts only and lists the ten-minute
+campaign's targets as not run (value null, not met).
+
 Writes ``experiments/results/bench_campaign.json`` and ``bench_campaign.png``.
 """
 
 import argparse
 import gc
+import os
 import resource
 import statistics
 import sys
@@ -209,26 +213,54 @@ def short_campaign() -> tuple[dict, list[dict]]:
         for k in range(SHORT_DROPS)
     ]
     data_s = sum(processed_samples(d) for d in drops) / 200.0
-    runs = []
+    runs, cpu = [], []
     for _ in range(2):  # the first run compiles the batch shape; the second is what a user
         gc.collect()  # of a warm cache sees
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), _cpu_s()
         res = process_campaign(drops, progress=None)
         t_batch = time.perf_counter() - t0
         with tempfile.TemporaryDirectory() as tmp:
             for name, r in res.results.items():
                 write_outputs(r, Path(tmp) / name, "best", StepLog(None))
         runs.append((t_batch, time.perf_counter() - t0))
-        print(f"  short campaign: batch {t_batch:.1f} s, with outputs {runs[-1][1]:.1f} s")
+        cpu.append(_cpu_s() - c0)
+        print(
+            f"  short campaign: batch {t_batch:.1f} s, with outputs {runs[-1][1]:.1f} s "
+            f"wall, {cpu[-1]:.1f} CPU s"
+        )
     table = {
         "drops": SHORT_DROPS,
         "data_s": data_s,
         "runs_batch_and_total_s": runs,
+        "runs_cpu_s": cpu,
+        "load_average_end": list(os.getloadavg()),
         "realtime_factor_first": data_s / runs[0][1],
         "realtime_factor_warm": data_s / runs[1][1],
     }
     name = f"campaign of {SHORT_DROPS} short drops with full outputs, warm (data s per wall s)"
     return table, [target(name, table["realtime_factor_warm"], SHORT_TARGET_X, "x", False)]
+
+
+def _cpu_s() -> float:
+    """CPU seconds of this process and its finished children (output workers)."""
+    own, kids = (
+        resource.getrusage(resource.RUSAGE_SELF),
+        resource.getrusage(resource.RUSAGE_CHILDREN),
+    )
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+def not_run(reason: str) -> list[dict]:
+    """The ten-minute campaign's targets, listed unmeasured (``--drops 0``)."""
+    goals = (
+        ("100 drops of 10 min at 200 Hz as one batch", f"<= {TARGET_S:g}", "s"),
+        ("100 drops of 10 min with full outputs", f"<= {FULL_TARGET_S:g}", "s"),
+        ("peak memory (max RSS) of the 100-drop campaign", f"<= {PEAK_TARGET_GB:g}", "GB"),
+    )
+    return [
+        {"name": n, "value": None, "target": g, "unit": u, "met": False, "note": reason}
+        for n, g, u in goals
+    ]
 
 
 def figure(rows: list[dict], loop: list[float]) -> None:
@@ -331,8 +363,12 @@ def main() -> None:
     args = ap.parse_args()
     table, targets = streaming()
     short, short_targets = short_campaign()
-    drops = campaign_drops(args.drops)
-    camp, camp_targets = campaign(drops, args.loop_drops or args.drops)
+    if args.drops == 0:  # the streaming and short-drop parts only
+        camp = {"not_run": "--drops 0: the ten-minute campaign was not run"}
+        camp_targets = not_run(camp["not_run"])
+    else:
+        drops = campaign_drops(args.drops)
+        camp, camp_targets = campaign(drops, args.loop_drops or args.drops)
     write_results(
         __file__,
         camp_targets + short_targets + targets,

@@ -68,14 +68,14 @@ def _breakdown(forward, cov0, n_samples: int, repeats: int) -> dict:
     the smoother's per-sample interpolation and injection) and its per-epoch part ``b / K``
     (covariance steps, fixes; the smoother's backward recursion)."""
     us = lambda t: t / n_samples * 1e6  # noqa: E731
-    smooth = jax.jit(mr_smooth)
+    smooth = {K: jax.jit(lambda f, K=K: mr_smooth(f._replace(decimation=K))) for K in (10, 20)}
     out = {}
     for K in (10, 20):
         fwd = jax.jit(lambda c, K=K: forward(c, K))
         f = fwd(cov0)
         out[K] = (
             us(_median_time(fwd, (cov0,), repeats)[0]),
-            us(_median_time(smooth, (f,), repeats)[0]),
+            us(_median_time(smooth[K], (f,), repeats)[0]),
         )
     (f10, s10), (f20, s20) = out[10], out[20]
 

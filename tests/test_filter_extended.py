@@ -117,3 +117,36 @@ def test_decimation_one_transition_equals_step_py():
     Phi, _ = _transition(e, noise, 15)
     np.testing.assert_allclose(np.asarray(Phi), Phi_ref, rtol=1e-12, atol=1e-15)
     jax.block_until_ready(Phi)
+
+
+def test_structured_sandwiches_equal_dense_products():
+    """``Phi P Phi^T`` and ``Phi^T L Phi`` from the 9 full rows of a 27-state epoch transition
+    (``multirate._phi_sandwich`` / ``_phi_t_sandwich``) equal the dense products."""
+    from pdpas_jax._estimation.multirate import (
+        EpochData,
+        _phi_sandwich,
+        _phi_t_sandwich,
+        _transition,
+    )
+
+    rng = np.random.default_rng(11)
+    C = dcm_from_quat(quat_normalize(jnp.asarray(rng.normal(size=4))))
+    w_b, f_b, T = jnp.asarray(rng.normal(size=3)), jnp.asarray(rng.normal(size=3) * 20), 0.05
+    v = jnp.asarray([30.0, -4.0, 12.0])
+    noise = NoiseSpec.from_datasheet(0.3, 5.0, 0.06, 0.1)
+    u = _inputs_u(C, w_b, f_b, 27) * T
+    zb = jnp.zeros((2, 3), bool)
+    e = EpochData(0.6, 1500.0, v, C, jnp.asarray(T), u, u * T / 2, False, C, w_b, 0.6, 0.0,
+                  jnp.zeros((2, 3)), jnp.ones((2, 3)), zb)  # fmt: skip
+    Phi = np.asarray(jax.jit(lambda e: _transition(e, noise, 27)[0])(e))  # one compile
+    assert np.all(Phi[9:, :9] == 0) and np.all(Phi[9:, 9:] == np.diag(np.diagonal(Phi)[9:]))
+    A = rng.normal(size=(27, 27)) * np.logspace(-6, 2, 27)
+    P = A @ A.T
+    Phi_j, P_j = jnp.asarray(Phi), jnp.asarray(P)
+    for got, dense in (
+        (jax.jit(_phi_sandwich)(Phi_j, P_j), Phi @ P @ Phi.T),
+        (jax.jit(_phi_t_sandwich)(Phi_j, P_j), Phi.T @ P @ Phi),
+    ):
+        d = np.sqrt(np.diagonal(dense))  # entries relative to their rows' and columns' scale
+        np.testing.assert_allclose(np.asarray(got) / np.outer(d, d), dense / np.outer(d, d),
+                                   rtol=0, atol=1e-12)  # fmt: skip

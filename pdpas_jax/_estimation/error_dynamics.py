@@ -216,7 +216,8 @@ def rpy_sigma(q_nb: Array, P_att: Array) -> Array:
     tp, cp = jnp.tan(rpy[1]), jnp.cos(rpy[1])
     sy, cy = jnp.sin(rpy[2]), jnp.cos(rpy[2])
     E_inv = jnp.array([[cy / cp, sy / cp, 0.0], [-sy, cy, 0.0], [tp * cy, tp * sy, 1.0]])
-    return _safe_sqrt(jnp.diagonal(E_inv @ P_att @ E_inv.T))
+    # diag(E^-1 P E^-T) elementwise: vmapped over samples, a batched 3x3 ``dot`` is slow on CPU
+    return _safe_sqrt(jnp.sum(E_inv[:, :, None] * P_att * E_inv[:, None, :], axis=(1, 2)))
 
 
 def propagate_covariance(P: Array, F: Array, Q_c: Array, dt: Array) -> tuple[Array, Array]:

@@ -79,6 +79,15 @@ the attitude block linearly (linear interpolation of a variance misses its curva
 of a velocity sigma mid-epoch at 20 Hz, 1.00 % cubic). The correction varies over an epoch
 (20-100 ms) by the error rates times the epoch: under a millimetre for the position at these rates.
 
+Cost (issue 14; XLA on CPU runs a loop body as one kernel per fused group of small ops, so
+the count of ops per iteration is the cost): within an epoch only the mechanization step runs
+in the inner ``lax.scan``; the corrected increments, coning and sculling, and the sums of
+``F``'s inputs are vector operations over the epoch's ``K`` steps. ``Phi`` has 9 full rows
+(the sensor-error rows are diagonal), so ``Phi P Phi^T`` and the smoother's
+``Phi^T Lambda Phi`` are products with those rows only. The smoother computes a chunk's
+transitions and fix rows for all its epochs at once, and per-sample outputs come from
+per-epoch values by broadcasting over ``(epochs, K)``.
+
 Memory: per epoch the filter keeps the accumulated sums and the fix's update inputs (about 170
 float64 for 27 states, 60 for 15), plus per-sample outputs; the smoother recomputes the epoch
 covariances from chunk checkpoints, like ``smoother.py``.
@@ -95,7 +104,7 @@ from jax import Array
 from .._core.imu import SensorErrors
 from .._core.rotation import dcm_from_quat, skew
 from .._core.state import Imu, NavState
-from .._core.strapdown import _step_forward, step_inputs
+from .._core.strapdown import StepInputs, _step_forward
 from .error_dynamics import (
     ACCEL_BIAS,
     ATT,
@@ -258,10 +267,40 @@ def _transition(e: EpochData, noise: NoiseSpec, n: int):
     ``T M1_v / 2 - N_v`` is ``B_v (T acc / 2 - acc_w)``: the input-free part ``A`` of ``F``
     cancels (its weights sum to ``T^2 / 2`` in both), so ``F`` is evaluated once."""
     M1 = _F_weighted(e.lat, e.h, e.v_n, e.acc, e.T, noise, n)
-    Phi = jnp.eye(n) + M1 + 0.5 * M1 @ M1
+    # M1 @ M1 with the structure of F (``_phi_sandwich``): the rows past the first 9 diagonal.
+    m = jnp.diagonal(M1)[_NAV:]
+    M1_sq = jnp.concatenate([M1[:_NAV] @ M1, m[:, None] * M1[_NAV:]])
+    Phi = jnp.eye(n) + M1 + 0.5 * M1_sq
     Phi = Phi.at[POS].add(_input_rows_v(0.5 * e.T * e.acc - e.acc_w, n))
     safe_T = jnp.where(e.T > 0, e.T, 1.0)
     return Phi, M1 / safe_T
+
+
+# The rows of ``F`` (and so of ``Phi``) past the first 9 (position, velocity, attitude) are
+# diagonal: the biases are Gauss-Markov, the scale factors and misalignments random constants.
+_NAV = 9
+
+
+def _phi_sandwich(Phi: Array, X: Array) -> Array:
+    """``Phi X Phi^T`` for a symmetric ``X`` with ``Phi[9:, :9] = 0`` and ``Phi[9:, 9:]``
+    diagonal (``_NAV``): products with the 9 full rows only (4.5x fewer multiplications at 27
+    states, 2x at 15), the sensor-error block scaled elementwise."""
+    A, d = Phi[:_NAV], jnp.diagonal(Phi)[_NAV:]
+    T = A @ X  # (9, n)
+    top_right = T[:, _NAV:] * d
+    return jnp.block(
+        [[T @ A.T, top_right], [top_right.T, X[_NAV:, _NAV:] * d[:, None] * d[None, :]]]
+    )
+
+
+def _phi_t_sandwich(Phi: Array, L: Array) -> Array:
+    """``Phi^T L Phi`` for a symmetric ``L`` (the smoother's information matrix), with the
+    structure of :func:`_phi_sandwich`."""
+    A, d = Phi[:_NAV], jnp.diagonal(Phi)[_NAV:]
+    W = L[:, :_NAV] @ A
+    W = W.at[:, _NAV:].add(L[:, _NAV:] * d)  # L Phi
+    out = A.T @ W[:_NAV]
+    return out.at[_NAV:].add(d[:, None] * W[_NAV:])
 
 
 def _input_rows_v(d: Array, n: int) -> Array:
@@ -309,21 +348,33 @@ class Blocks(NamedTuple):
     y: Array  # (2, 3)
 
 
-def _epoch_cov(P: Array, e: EpochData, p: MRParams, n: int):
-    """One epoch's covariance step and (if a fix) its update: ``(P_post, dx, info, blocks,
-    Phi, P_pred)``."""
+def _epoch_model(e: EpochData, p: MRParams, n: int, rows: bool = True):
+    """What an epoch's covariance step needs that does not depend on the covariance:
+    ``(Phi, Q_half, H)`` (vectorisable over epochs: the smoother computes a chunk's at once).
+    ``rows=False``: ``H`` as a function, evaluated only in an epoch with a fix (the filter)."""
     Phi, F_mean = _transition(e, p.noise, n)
     Q_half = (0.5 * e.T) * _process_noise(e.C0, p, n)
     Q_half = Q_half + 0.5 * jnp.diag(jnp.broadcast_to(e.q_extra, (n,)))
-    P_pred = _sym(Phi @ (P + Q_half) @ Phi.T + Q_half)
+    H = partial(_fix_rows, e, F_mean, p.lever_arm_b, n)
+    return Phi, Q_half, H() if rows else H
+
+
+def _epoch_step(P: Array, e: EpochData, model, p: MRParams, n: int):
+    """One epoch's covariance step and (if a fix) its update from its ``_epoch_model``:
+    ``(P_post, dx, info, blocks, P_pred)``."""
+    Phi, Q_half, H = model
+    P_pred = _sym(_phi_sandwich(Phi, P + Q_half) + Q_half)
 
     def fix():
-        H = _fix_rows(e, F_mean, p.lever_arm_b, n)
-        update = partial(_masked_update, gate_chi2=p.gate_chi2)
-        (P_post, dx), (info, blk) = jax.lax.scan(
-            update, (P_pred, jnp.zeros(n)), (e.y, H, e.sigma, e.active)
-        )
-        return P_post, dx, info, Blocks(*blk)
+        H_ = H() if callable(H) else H
+        carry, out = (P_pred, jnp.zeros(n)), []
+        for b in range(2):  # position, then velocity (unrolled: no inner loop)
+            carry, o = _masked_update(
+                carry, (e.y[b], H_[b], e.sigma[b], e.active[b]), gate_chi2=p.gate_chi2
+            )
+            out.append(o)
+        (info, blk) = jax.tree.map(lambda *x: jnp.stack(x), *out)
+        return carry[0], carry[1], info, Blocks(*blk)
 
     def no_fix():
         z2 = jnp.zeros(2, bool)
@@ -334,7 +385,15 @@ def _epoch_cov(P: Array, e: EpochData, p: MRParams, n: int):
         return P_pred, jnp.zeros(n), info, blk
 
     P_post, dx, info, blk = jax.lax.cond(e.has_fix, fix, no_fix)
-    return P_post, dx, info, blk, Phi, P_pred
+    return P_post, dx, info, blk, P_pred
+
+
+def _epoch_cov(P: Array, e: EpochData, p: MRParams, n: int):
+    """One epoch's covariance step and (if a fix) its update: ``(P_post, dx, info, blocks,
+    Phi, P_pred)``."""
+    model = _epoch_model(e, p, n, rows=False)
+    P_post, dx, info, blk, P_pred = _epoch_step(P, e, model, p, n)
+    return P_post, dx, info, blk, model[0], P_pred
 
 
 def _inject(nav: NavState, b_g, b_a, sensor, dx: Array, n: int):
@@ -348,45 +407,64 @@ def _inject(nav: NavState, b_g, b_a, sensor, dx: Array, n: int):
 
 
 def _correct(x: Array, bias: Array, dt, M_inv: Array, scale: Array, mis: Array) -> Array:
-    x0 = M_inv @ (x - bias * dt)
+    """Increments ``x`` ((..., 3), over ``dt``) corrected by the bias and sensor estimates."""
+    x0 = (x - bias * dt) @ M_inv.T
     return x0 - scale * x0 - jnp.cross(mis, x0)
 
 
-def _nominal_step(carry, s: StepData, p: MRParams, n: int):
-    nav, b_g, b_a, sensor, a_prev, u_prev, has_prev, t0, acc, acc_w = carry
-    dt = jnp.where(s.valid, s.t - nav.t, 1.0)
-    t_end = jnp.where(s.valid, s.t, nav.t + 1.0)
-    a = _correct(s.dtheta_b, b_g, dt, p.gyro_matrix_inv, sensor[0:3], sensor[6:9])
-    u = _correct(s.dv_b, b_a, dt, p.accel_matrix_inv, sensor[3:6], sensor[9:12])
-    a_p = jnp.where(has_prev, a_prev, a)
-    u_p = jnp.where(has_prev, u_prev, u)
-    zero3 = jnp.zeros(3)
-    window = Imu(
-        jnp.stack([nav.t - dt, nav.t, t_end]),
-        jnp.stack([zero3, a_p, a]),
-        jnp.stack([zero3, u_p, u]),
-    )
-    inp = jax.tree.map(lambda x: x[1], step_inputs(window))
+def _mechanize_step(nav: NavState, x):
+    """The inner loop's only sequential work: one mechanization step (invalid: no change)."""
+    inp, valid = x
     pred = _step_forward(nav, inp)
-    C = dcm_from_quat(nav.q_nb)
-    dt_eff = jnp.where(s.valid, dt, 0.0)
-    tau = nav.t + 0.5 * dt - t0
-    z = _inputs_u(C, a / dt, u / dt, n) * dt_eff
-    new_nav = jax.tree.map(lambda x, y: jnp.where(s.valid, x, y), pred, nav)
-    new = (
-        new_nav,
-        b_g,
-        b_a,
-        sensor,
-        jnp.where(s.valid, a, a_prev),
-        jnp.where(s.valid, u, u_prev),
-        has_prev | s.valid,
-        t0,
-        acc + z,
-        acc_w + z * tau,
+    new = jax.tree.map(lambda a, b: jnp.where(valid, a, b), pred, nav)
+    return new, new
+
+
+def _nominal_steps(state: "MRState", steps: StepData, n: int):
+    """The nominal over one epoch's ``K`` steps and the sums of ``F``'s inputs.
+
+    The biases and sensor-error estimates are constant within the epoch, so the corrected
+    increments, their coning and sculling terms, and (after the loop, from the attitudes at
+    the steps' starts) the inputs ``u`` of ``F`` and their sums are vector operations over the
+    ``K`` steps; only the mechanization step itself runs in the inner ``lax.scan`` (the same
+    ``_step_forward``, so the same nominal as one step at a time)."""
+    p, nav0 = state.params, state.nav
+    valid = steps.valid
+    t_start = jnp.concatenate([nav0.t[None], steps.t[:-1]])
+    dt = jnp.where(valid, steps.t - t_start, 1.0)
+    sensor = state.sensor
+
+    dt_col = dt[:, None]
+    a = _correct(
+        steps.dtheta_b, state.gyro_bias, dt_col, p.gyro_matrix_inv, sensor[0:3], sensor[6:9]
     )
-    out = (new_nav, nav.v_n, C, a / dt, dcm_from_quat(pred.q_nb))
-    return new, out
+    u = _correct(
+        steps.dv_b, state.accel_bias, dt_col, p.accel_matrix_inv, sensor[3:6], sensor[9:12]
+    )
+    a_p = jnp.concatenate([jnp.where(state.has_prev, state.dtheta_prev, a[0])[None], a[:-1]])
+    u_p = jnp.concatenate([jnp.where(state.has_prev, state.dv_prev, u[0])[None], u[:-1]])
+    phi = a + jnp.cross(a_p, a) / 12.0
+    dv = u + 0.5 * jnp.cross(a, u) + (jnp.cross(a_p, u) + jnp.cross(u_p, a)) / 12.0
+    t_end = jnp.where(valid, steps.t, t_start + 1.0)
+    inp = StepInputs(t_end - dt, t_end, dt, phi, dv)
+    _, navs = jax.lax.scan(_mechanize_step, nav0, (inp, valid))
+    # Per step: the nominal at its start, its corrected rate and specific force.
+    first = lambda x0, xs: jnp.concatenate([x0[None], xs[:-1]])  # noqa: E731
+    q_start = first(nav0.q_nb, navs.q_nb)
+    v_start = first(nav0.v_n, navs.v_n)
+    C = jax.vmap(dcm_from_quat)(q_start)
+    w_b, f_b = a / dt[:, None], u / dt[:, None]
+    dt_eff = jnp.where(valid, dt, 0.0)
+    tau = first(nav0.t, navs.t) + 0.5 * dt - nav0.t
+    z = jax.vmap(partial(_inputs_u, n=n))(C, w_b, f_b) * dt_eff[:, None]
+    acc, acc_w = jnp.sum(z, axis=0), jnp.sum(z * tau[:, None], axis=0)
+    # The carried increments of the last valid step (coning and sculling of the next).
+    last = jnp.max(jnp.where(valid, jnp.arange(valid.shape[0]), -1))
+    any_valid = last >= 0
+    a_last = jnp.where(any_valid, a[jnp.maximum(last, 0)], state.dtheta_prev)
+    u_last = jnp.where(any_valid, u[jnp.maximum(last, 0)], state.dv_prev)
+    has_prev = state.has_prev | any_valid
+    return navs, v_start, w_b, acc, acc_w, (a_last, u_last, has_prev)
 
 
 def _fix_measurement(s: StepData, pred: NavState, v_start, C_pred, w_b, dt, lever):
@@ -413,22 +491,8 @@ def _epoch(state: MRState, xs, n: int):
     the epoch's steps and their extra process variance ((K, n) or None)."""
     steps, extra = xs
     p = state.params
-    nu = _n_u(n)
-    carry = (
-        state.nav,
-        state.gyro_bias,
-        state.accel_bias,
-        state.sensor,
-        state.dtheta_prev,
-        state.dv_prev,
-        state.has_prev,
-        state.nav.t,
-        jnp.zeros(nu),
-        jnp.zeros(nu),
-    )
-    body = partial(_nominal_step, p=p, n=n)
-    carry, (navs, v_start, C_start, w_b, C_pred) = jax.lax.scan(body, carry, steps)
-    nav_end, _, _, _, a_last, u_last, has_prev, _, acc, acc_w = carry
+    navs, v_start, w_b, acc, acc_w, (a_last, u_last, has_prev) = _nominal_steps(state, steps, n)
+    nav_end = jax.tree.map(lambda x: x[-1], navs)
     T = jnp.sum(
         jnp.where(steps.valid, steps.t - jnp.concatenate([state.nav.t[None], steps.t[:-1]]), 0.0)
     )
@@ -441,8 +505,9 @@ def _epoch(state: MRState, xs, n: int):
     nav_f = jax.tree.map(lambda x: x[jf], navs)
     t_before = jnp.where(jf > 0, steps.t[jf - 1], state.nav.t)
     dt_f = jnp.where(s_f.valid, s_f.t - t_before, 1.0)
+    C_f = dcm_from_quat(nav_f.q_nb)
     y, sig, active = _fix_measurement(
-        s_f._replace(has_fix=has_fix), nav_f, v_start[jf], C_pred[jf], w_b[jf], dt_f, p.lever_arm_b
+        s_f._replace(has_fix=has_fix), nav_f, v_start[jf], C_f, w_b[jf], dt_f, p.lever_arm_b
     )
     e = EpochData(
         lat=state.nav.lat_rad,
@@ -453,7 +518,7 @@ def _epoch(state: MRState, xs, n: int):
         acc=acc,
         acc_w=acc_w,
         has_fix=has_fix,
-        fix_C=C_pred[jf],
+        fix_C=C_f,
         fix_w=w_b[jf],
         fix_lat=nav_f.lat_rad,
         fix_lag=nav_end.t - nav_f.t,
@@ -598,10 +663,9 @@ def mr_filter(
     var_pred, var_post, P_att = flat(var_pred), flat(var_post), flat(P_att)
     info, post = jax.tree.map(flat, info), jax.tree.map(flat, post)
     N = n_steps + 1
-    i = jnp.arange(N)
-    node = i // K  # on a node (i % K == 0): its index; else the epoch containing the sample
-    on_node = i % K == 0
-    w = _sample_weights(imu.t, n_steps, K)
+    # Per-sample values from per-epoch ones by broadcasting over (n_ep, K) (sample j K + r is
+    # step r of epoch j; the last node appended), not by gathers over the samples.
+    w, _ = _epoch_fractions(imu.t, K, n_ep)
     nav = jax.tree.map(
         lambda x0, xs: jnp.concatenate([x0[None], xs.reshape((-1,) + xs.shape[3:])[:n_steps]]),
         state.nav,
@@ -609,17 +673,13 @@ def mr_filter(
     )
     # Sigma: the posterior at the nodes, the prior growth interpolated within an epoch.
     node_var = jnp.concatenate([jnp.diagonal(state.cov)[None], var_post])  # (n_ep + 1, n)
-    j_in = jnp.minimum(node, n_ep - 1)
-    var = jnp.where(
-        on_node[:, None],
-        node_var[node],
-        (1 - w)[:, None] * node_var[j_in] + w[:, None] * var_pred[j_in],
-    )
+    wv = w[:, :, None]
+    var = _to_samples((1 - wv) * node_var[:-1, None] + wv * var_pred[:, None], node_var[-1], N)
     P_att_nodes = jnp.concatenate([state.cov[ATT, ATT][None], P_att])
-    sigma_rpy = jax.vmap(rpy_sigma)(nav.q_nb, P_att_nodes[node])
+    sigma_rpy = jax.vmap(rpy_sigma)(nav.q_nb, _hold(P_att_nodes, K, N))
     # Sensor-error estimates change only at epoch ends: node i // K holds for sample i.
     nodes = jax.tree.map(
-        lambda x0, xs: jnp.concatenate([x0[None], xs])[node],
+        lambda x0, xs: _hold(jnp.concatenate([x0[None], xs]), K, N),
         (state.gyro_bias, state.accel_bias, state.sensor),
         post,
     )
@@ -654,13 +714,29 @@ def mr_filter(
     )
 
 
-def _sample_weights(t: Array, n_steps: int, K: int) -> Array:
-    """Per sample, the fraction of its epoch elapsed (0 at the epoch's start)."""
-    i = jnp.arange(n_steps + 1)
-    start = jnp.minimum((i // K) * K, n_steps)
-    end = jnp.minimum(start + K, n_steps)
-    span = t[end] - t[start]
-    return jnp.where(span > 0, (t[i] - t[start]) / jnp.where(span > 0, span, 1.0), 0.0)
+def _epoch_fractions(t: Array, K: int, n_ep: int):
+    """``(w, t_nodes)``: per epoch and step, the fraction of the epoch elapsed at the sample
+    ``j K + r`` ((n_ep, K), 0 on the node; 0 over a padded epoch of zero length), and the
+    node times (n_ep + 1,) (the record's last time past its end)."""
+    tp = jnp.pad(t, (0, n_ep * K + 1 - t.shape[0]), mode="edge")
+    t_nodes = tp[::K]
+    span = (t_nodes[1:] - t_nodes[:-1])[:, None]
+    ok = span > 0
+    w = jnp.where(
+        ok, (tp[:-1].reshape(n_ep, K) - t_nodes[:-1, None]) / jnp.where(ok, span, 1.0), 0.0
+    )
+    return w, t_nodes
+
+
+def _to_samples(x: Array, last: Array, N: int) -> Array:
+    """(n_ep, K, ...) per-step values and the last node's to the N samples."""
+    return jnp.concatenate([x.reshape((-1,) + x.shape[2:]), last[None]])[:N]
+
+
+def _hold(nodes: Array, K: int, N: int) -> Array:
+    """Node values (n_ep + 1, ...) held over their epochs' samples."""
+    x = jnp.broadcast_to(nodes[:-1, None], (nodes.shape[0] - 1, K) + nodes.shape[1:])
+    return _to_samples(x, nodes[-1], N)
 
 
 # ------------------------------------------------------------------------- the smoother
@@ -681,17 +757,21 @@ def _undo_updates(lam, Lam, blocks: Blocks):
 def _smooth_chunk(carry, xs, p: MRParams, n: int):
     start, epochs = xs
 
-    def forward(P, e):
-        P_post, dx, _, blk, Phi, _ = _epoch_cov(P, e, p, n)
-        return P_post, (P, Phi, blk, dx)
+    models = jax.vmap(lambda e: _epoch_model(e, p, n))(epochs)
 
-    _, (P_before, Phi, blk, dx) = jax.lax.scan(forward, start.cov, epochs)
+    def forward(P, x):
+        e, model = x
+        P_post, dx, _, blk, _ = _epoch_step(P, e, model, p, n)
+        return P_post, (P, blk, dx)
+
+    _, (P_before, blk, dx) = jax.lax.scan(forward, start.cov, (epochs, models))
+    Phi = models[0]
 
     def backward(c, x):
         lam, Lam = c
         P, Phi_k, b, has_fix = x
         lam, Lam = jax.lax.cond(has_fix, lambda: _undo_updates(lam, Lam, b), lambda: (lam, Lam))
-        lam, Lam = Phi_k.T @ lam, _sym(Phi_k.T @ Lam @ Phi_k)
+        lam, Lam = Phi_k.T @ lam, _sym(_phi_t_sandwich(Phi_k, Lam))
         M = P @ Lam
         e = -P @ lam
         var = jnp.diagonal(P) - jnp.sum(M * P, axis=1)
@@ -706,10 +786,17 @@ def _smooth_chunk(carry, xs, p: MRParams, n: int):
 
 def mr_smooth(result: MRFilterResult) -> MRSmoothResult:
     """Fixed-interval smoothing of an :func:`mr_filter` run (MBF over epochs, per-sample
-    corrections interpolated within epochs; module docstring). Pure."""
+    corrections interpolated within epochs; module docstring). Pure; ``result.decimation``
+    must be a Python int (``jit`` it with :func:`mr_filter`, or restore it inside the jitted
+    function)."""
     final = result.final
     p, n = final.params, final.cov.shape[0]
     K = result.decimation
+    if not isinstance(K, int):  # traced: mr_smooth jitted apart from mr_filter
+        raise TypeError(
+            "mr_smooth needs the filter's decimation as a Python int (it sets shapes): jit "
+            "mr_filter and mr_smooth together, or pass result._replace(decimation=K)"
+        )
     init = (jnp.zeros(n), jnp.zeros((n, n)))
     _, (e, var, P_att, dx) = jax.lax.scan(
         partial(_smooth_chunk, p=p, n=n), init, (result.checkpoints, result.epochs), reverse=True
@@ -723,21 +810,19 @@ def mr_smooth(result: MRFilterResult) -> MRSmoothResult:
     var_nodes = jnp.concatenate([var, jnp.diagonal(final.cov)[None]])
     att_nodes = jnp.concatenate([P_att, final.cov[ATT, ATT][None]])
     N = result.t.shape[0]
-    i = jnp.arange(N)
-    node = i // K
-    on_node = (i % K == 0)[:, None]
-    j = jnp.minimum(node, n_ep - 1)
-    w = _sample_weights(result.t, N - 1, K)[:, None]
+    w, t_nodes = _epoch_fractions(result.t, K, n_ep)
+    w = w[:, :, None]
     # Within epoch j: from e_j at its start to e_{j+1} + dx_j at its end (before the update).
-    e_i = jnp.where(on_node, e_nodes[node], (1 - w) * e_nodes[j] + w * (e_nodes[j + 1] + dx[j]))
+    e_i = _to_samples(
+        (1 - w) * e_nodes[:-1, None] + w * (e_nodes[1:] + dx)[:, None], e_nodes[-1], N
+    )
     # The smoothed variance between nodes: cubic (the variance is smooth across a node, so
     # linear interpolation is off by its curvature: ~2 % of a velocity sigma at mid-epoch
     # after a fix in the canopy at 20 Hz). The attitude block (off-diagonal terms): linear.
-    t_nodes = result.t[jnp.minimum(jnp.arange(n_ep + 1) * K, N - 1)]
-    var_i = jnp.maximum(_cubic(var_nodes, t_nodes, node, j, on_node[:, 0], w[:, 0]), 0.0)
-    w3 = w[:, :, None]
-    att_i = jnp.where(
-        on_node[:, :, None], att_nodes[node], (1 - w3) * att_nodes[j] + w3 * att_nodes[j + 1]
+    var_i = jnp.maximum(_to_samples(_cubic(var_nodes, t_nodes, w), var_nodes[-1], N), 0.0)
+    w3 = w[..., None]
+    att_i = _to_samples(
+        (1 - w3) * att_nodes[:-1, None] + w3 * att_nodes[1:, None], att_nodes[-1], N
     )
     nav_s, b_g_s, b_a_s = jax.vmap(inject)(result.nav, result.gyro_bias, result.accel_bias, e_i)
     sensor_s = result.sensor.at[:, : n - 15].add(e_i[:, 15:]) if n > 15 else result.sensor
@@ -753,29 +838,26 @@ def mr_smooth(result: MRFilterResult) -> MRSmoothResult:
     )
 
 
-def _cubic(y: Array, t: Array, node: Array, j: Array, on_node: Array, w: Array) -> Array:
-    """Piecewise-cubic Hermite interpolation of node values ``y`` (n_nodes, ...) at times
-    ``t`` (n_nodes,) to the samples: on a node its value, else the cubic over interval ``j``
-    at the fraction ``w``. Node slopes are those of the parabola through the node and its two
+def _cubic(y: Array, t: Array, w: Array) -> Array:
+    """Piecewise-cubic Hermite interpolation of node values ``y`` (n_nodes, n) at times ``t``
+    (n_nodes,): over interval ``j`` at the fractions ``w[j]`` ((n_nodes - 1, K, 1); its node
+    value where ``w = 0``). Node slopes are those of the parabola through the node and its two
     neighbours (Bessel's; de Boor 2001, A Practical Guide to Splines, ch. IV), one-sided at
     the ends; intervals of zero length (padding) have zero secant. Not monotone-limited: the
     smoothed variance has its minimum between the nodes after a fix, where a limiter's zero
     slope would put it on the node (1.2 % instead of 1.0 % there)."""
     h = jnp.diff(t)
     ok = h > 0
-    bshape = (-1,) + (1,) * (y.ndim - 1)
-    hb = jnp.where(ok, h, 1.0).reshape(bshape)
-    delta = jnp.where(ok.reshape(bshape), (y[1:] - y[:-1]) / hb, 0.0)  # (n_nodes - 1, ...)
+    hb = jnp.where(ok, h, 1.0)[:, None]
+    delta = jnp.where(ok[:, None], (y[1:] - y[:-1]) / hb, 0.0)  # (n_nodes - 1, n)
     h0, h1 = hb[:-1], hb[1:]
     inner = (delta[:-1] * h1 + delta[1:] * h0) / (h0 + h1)
-    slope = jnp.concatenate([delta[:1], inner, delta[-1:]])  # (n_nodes, ...)
-    hj = hb[j]
-    wb = w.reshape(bshape)
-    w2_, w3 = wb * wb, wb * wb * wb
-    cubic = (
-        (2 * w3 - 3 * w2_ + 1) * y[j]
-        + (w3 - 2 * w2_ + wb) * hj * slope[j]
-        + (3 * w2_ - 2 * w3) * y[j + 1]
-        + (w3 - w2_) * hj * slope[j + 1]
+    slope = jnp.concatenate([delta[:1], inner, delta[-1:]])  # (n_nodes, n)
+    w2_, w3 = w * w, w * w * w
+    hs0, hs1 = (hb * slope[:-1])[:, None], (hb * slope[1:])[:, None]
+    return (
+        (2 * w3 - 3 * w2_ + 1) * y[:-1, None]
+        + (w3 - 2 * w2_ + w) * hs0
+        + (3 * w2_ - 2 * w3) * y[1:, None]
+        + (w3 - w2_) * hs1
     )
-    return jnp.where(on_node.reshape(bshape), y[node], cubic)
