@@ -237,7 +237,7 @@ def _n_u(n: int) -> int:
 
 def _inputs_u(C: Array, w_b: Array, f_b: Array, n: int) -> Array:
     """Per-step input vector ``u`` of ``F`` (see the module docstring)."""
-    f_n = C @ f_b
+    f_n = _mat_vec(C, f_b)
     parts = [f_n, C.reshape(-1)]
     if n > 15:
         parts += [(C * w_b).reshape(-1), jnp.cross(C, w_b).reshape(-1)]
@@ -406,9 +406,16 @@ def _inject(nav: NavState, b_g, b_a, sensor, dx: Array, n: int):
 # ------------------------------------------------------------------------- the filter
 
 
+def _mat_vec(M: Array, x: Array) -> Array:
+    """``M @ x`` over the last axis of ``x`` ((..., 3)) for a (3, 3) ``M``, as explicit
+    products and adds (a fixed order: a small ``dot`` is lowered in a way that depends on the
+    program around it, see :func:`_sum_steps`)."""
+    return x[..., 0:1] * M[:, 0] + x[..., 1:2] * M[:, 1] + x[..., 2:3] * M[:, 2]
+
+
 def _correct(x: Array, bias: Array, dt, M_inv: Array, scale: Array, mis: Array) -> Array:
     """Increments ``x`` ((..., 3), over ``dt``) corrected by the bias and sensor estimates."""
-    x0 = (x - bias * dt) @ M_inv.T
+    x0 = _mat_vec(M_inv, x - bias * dt)
     return x0 - scale * x0 - jnp.cross(mis, x0)
 
 
@@ -453,11 +460,12 @@ def _nominal_steps(state: "MRState", steps: StepData, n: int):
     q_start = first(nav0.q_nb, navs.q_nb)
     v_start = first(nav0.v_n, navs.v_n)
     C = jax.vmap(dcm_from_quat)(q_start)
-    w_b, f_b = a / dt[:, None], u / dt[:, None]
+    inv_dt = (1.0 / dt)[:, None]
+    w_b, f_b = a * inv_dt, u * inv_dt
     dt_eff = jnp.where(valid, dt, 0.0)
     tau = first(nav0.t, navs.t) + 0.5 * dt - nav0.t
     z = jax.vmap(partial(_inputs_u, n=n))(C, w_b, f_b) * dt_eff[:, None]
-    acc, acc_w = jnp.sum(z, axis=0), jnp.sum(z * tau[:, None], axis=0)
+    acc, acc_w = _sum_steps(z), _sum_steps(z * tau[:, None])
     # The carried increments of the last valid step (coning and sculling of the next).
     last = jnp.max(jnp.where(valid, jnp.arange(valid.shape[0]), -1))
     any_valid = last >= 0
@@ -465,6 +473,22 @@ def _nominal_steps(state: "MRState", steps: StepData, n: int):
     u_last = jnp.where(any_valid, u[jnp.maximum(last, 0)], state.dv_prev)
     has_prev = state.has_prev | any_valid
     return navs, v_start, w_b, acc, acc_w, (a_last, u_last, has_prev)
+
+
+def _sum_steps(x: Array) -> Array:
+    """The sum over axis 0 (an epoch's ``K`` steps) as a fixed pairwise tree of elementwise
+    adds (zero-padded to a power of two). A ``reduce`` is not used: XLA on CPU vectorises it
+    in an order that depends on the program around it (a campaign sharded over two devices
+    summed otherwise than on one, and the smoother carried the last-bit difference to 4e-8
+    of a sigma)."""
+    k = x.shape[0]
+    m = 1 << max(k - 1, 0).bit_length()
+    if m > k:
+        x = jnp.concatenate([x, jnp.zeros((m - k,) + x.shape[1:], x.dtype)])
+    while x.shape[0] > 1:
+        h = x.shape[0] // 2
+        x = x[:h] + x[h:]
+    return x[0]
 
 
 def _fix_measurement(s: StepData, pred: NavState, v_start, C_pred, w_b, dt, lever):
@@ -493,7 +517,7 @@ def _epoch(state: MRState, xs, n: int):
     p = state.params
     navs, v_start, w_b, acc, acc_w, (a_last, u_last, has_prev) = _nominal_steps(state, steps, n)
     nav_end = jax.tree.map(lambda x: x[-1], navs)
-    T = jnp.sum(
+    T = _sum_steps(
         jnp.where(steps.valid, steps.t - jnp.concatenate([state.nav.t[None], steps.t[:-1]]), 0.0)
     )
     # The fix of the epoch (the last one if two: see the module docstring).
@@ -528,7 +552,7 @@ def _epoch(state: MRState, xs, n: int):
         q_extra=(
             jnp.zeros(n)
             if extra is None
-            else jnp.sum(jnp.where(steps.valid[:, None], extra, 0.0), axis=0)
+            else _sum_steps(jnp.where(steps.valid[:, None], extra, 0.0))
         ),
     )
     P_post, dx, info, _, _, P_pred = _epoch_cov(state.cov, e, p, n)
