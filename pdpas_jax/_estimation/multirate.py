@@ -86,7 +86,11 @@ in the inner ``lax.scan``; the corrected increments, coning and sculling, and th
 (the sensor-error rows are diagonal), so ``Phi P Phi^T`` and the smoother's
 ``Phi^T Lambda Phi`` are products with those rows only. The smoother computes a chunk's
 transitions and fix rows for all its epochs at once, and per-sample outputs come from
-per-epoch values by broadcasting over ``(epochs, K)``.
+per-epoch values by broadcasting over ``(epochs, K)``. The sums over an epoch's steps are
+fixed pairwise trees of elementwise adds and its 3x3 matrix-vector products explicit products
+(``_sum_steps``, ``_mat_vec``), not ``reduce`` or ``dot``: XLA lowers those differently in
+different programs (a campaign sharded over two CPU devices got other last bits than one
+device, which the smoother carried to 4e-8 of a sigma), elementwise arithmetic it does not.
 
 Memory: per epoch the filter keeps the accumulated sums and the fix's update inputs (about 170
 float64 for 27 states, 60 for 15), plus per-sample outputs; the smoother recomputes the epoch
