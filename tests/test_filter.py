@@ -579,3 +579,26 @@ def test_covariance_steps_equal_their_textbook_forms():
     assert np.max(np.abs(np.asarray(P_new - joseph)) / scale) < 1e-10
     np.testing.assert_allclose(blk.K, K, rtol=1e-9, atol=1e-15)
     assert bool(info.applied) and int(info.dof) == 2
+
+
+def test_rpy_sigma_equals_the_jacobian_of_the_euler_angles():
+    """``rpy_sigma`` (E^-1 from the DCM, no trigonometry) against the exact Jacobian of the
+    Euler angles by the attitude error ``psi`` (``q_nb = exp(psi) q_nb_hat``), at attitudes up
+    to 80 deg pitch."""
+    from pdpas_jax._core.rotation import quat_from_rotvec, quat_multiply, rpy_from_quat
+    from pdpas_jax._estimation.error_dynamics import rpy_sigma
+
+    rpy = np.deg2rad([[10.0, -20.0, 135.0], [-170.0, 80.0, -60.0], [5.0, -75.0, 0.0]])
+    A = np.random.default_rng(7).normal(size=(3, 3, 3)) * 1e-2
+    P = A @ np.swapaxes(A, 1, 2)
+
+    @jax.jit
+    def both(rpy, P):
+        q = jax.vmap(pj.quat_from_rpy)(rpy)
+        angles = lambda psi, q: rpy_from_quat(quat_multiply(quat_from_rotvec(psi), q))  # noqa: E731
+        J = jax.vmap(jax.jacfwd(angles), in_axes=(None, 0))(jnp.zeros(3), q)
+        expected = jnp.sqrt(jnp.diagonal(J @ P @ jnp.swapaxes(J, 1, 2), axis1=1, axis2=2))
+        return jax.vmap(rpy_sigma)(q, P), expected
+
+    got, expected = both(jnp.asarray(rpy), jnp.asarray(P))
+    np.testing.assert_allclose(got, expected, rtol=1e-9)

@@ -53,7 +53,7 @@ import jax.numpy as jnp
 from jax import Array
 
 from .._core.earth import OMEGA_IE, earth_rate_n, gravity_n, radii, transport_rate_n
-from .._core.rotation import quat_from_rotvec, quat_multiply, quat_normalize, rpy_from_quat, skew
+from .._core.rotation import quat_from_rotvec, quat_multiply, quat_normalize, skew
 from .._core.state import NavState
 from .noise import NoiseSpec, vec3
 
@@ -212,12 +212,30 @@ def rpy_sigma(q_nb: Array, P_att: Array) -> Array:
     Returns:
         (3,) rad.
     """
-    rpy = rpy_from_quat(q_nb)
-    tp, cp = jnp.tan(rpy[1]), jnp.cos(rpy[1])
-    sy, cy = jnp.sin(rpy[2]), jnp.cos(rpy[2])
-    E_inv = jnp.array([[cy / cp, sy / cp, 0.0], [-sy, cy, 0.0], [tp * cy, tp * sy, 1.0]])
-    # diag(E^-1 P E^-T) elementwise: vmapped over samples, a batched 3x3 ``dot`` is slow on CPU
-    return _safe_sqrt(jnp.sum(E_inv[:, :, None] * P_att * E_inv[:, None, :], axis=(1, 2)))
+    # E^-1 from the first column of C_nb, [cp cy, cp sy, -sp], without trigonometry (vmapped
+    # over every sample of a drop, the angles and their sines cost more than the rest).
+    w, x, y, z = q_nb[0], q_nb[1], q_nb[2], q_nb[3]
+    c00, c10, c20 = 1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y + w * z), 2.0 * (x * z - w * y)
+    cp2 = c00 * c00 + c10 * c10
+    inv_cp2 = 1.0 / cp2
+    inv_cp = jnp.sqrt(inv_cp2)
+    rows = (
+        (c00 * inv_cp2, c10 * inv_cp2, 0.0),  # cy / cp, sy / cp
+        (-c10 * inv_cp, c00 * inv_cp, 0.0),  # -sy, cy
+        (-c20 * c00 * inv_cp2, -c20 * c10 * inv_cp2, 1.0),  # tp cy, tp sy
+    )
+    # diag(E^-1 P E^-T) as explicit products and adds (a batched 3x3 ``dot`` is slow on CPU)
+    P = P_att
+    var = [
+        a * a * P[0, 0]
+        + b * b * P[1, 1]
+        + c * c * P[2, 2]
+        + a * b * (P[0, 1] + P[1, 0])
+        + a * c * (P[0, 2] + P[2, 0])
+        + b * c * (P[1, 2] + P[2, 1])
+        for a, b, c in rows
+    ]
+    return _safe_sqrt(jnp.stack(var))
 
 
 def propagate_covariance(P: Array, F: Array, Q_c: Array, dt: Array) -> tuple[Array, Array]:
