@@ -50,9 +50,11 @@ print(json.dumps({
 """
 
 
-def run(root: Path, *extra: str) -> tuple[dict, str]:
-    env = {k: v for k, v in os.environ.items() if k != "PDPAS_CACHE_DIR"}
+def run(root: Path, *extra: str, xla_flags: str | None = None) -> tuple[dict, str]:
+    env = {k: v for k, v in os.environ.items() if k not in ("PDPAS_CACHE_DIR", "XLA_FLAGS")}
     env["PYTHONPATH"] = str(REPO)
+    if xla_flags is not None:
+        env["XLA_FLAGS"] = xla_flags
     p = subprocess.run(
         [sys.executable, "-c", SCRIPT, str(root), *extra],
         capture_output=True,
@@ -89,6 +91,18 @@ def test_second_process_loads_without_tracing_and_corruption_recompiles(tmp_path
 
     fourth, err = run(root)  # repaired
     assert "CacheWarning" not in err and fourth["counts"]["loaded"] == 1
+
+
+def test_stored_program_loads_in_a_process_with_two_cpu_devices(tmp_path):
+    # a campaign's process has one CPU device per core (request_cpu_devices): the stored
+    # one-device program is loaded onto the device it was compiled for, not onto all of them
+    # (it failed with "Expected args ... to have 2 shards, got: [1]" and was compiled again)
+    flags = "--xla_force_host_platform_device_count=2"
+    first, _ = run(tmp_path / "cache", xla_flags=flags)
+    second, err = run(tmp_path / "cache", xla_flags=flags)
+    assert "CacheWarning" not in err
+    assert second["counts"] == {"loaded": 1, "compiled": 0, "memory": 1, "ahead": 0}
+    assert second["last"] == first["last"] and second["plain_equal"]
 
 
 def test_program_compiled_ahead_is_the_one_the_call_runs(tmp_path):

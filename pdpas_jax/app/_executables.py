@@ -211,16 +211,25 @@ def _load(path: Path):
     from jax.experimental import serialize_executable as se
 
     _prepare_kernels()
-    payload, in_tree, out_tree = pickle.loads(path.read_bytes())
-    return se.deserialize_and_load(payload, in_tree, out_tree)
+    entry = pickle.loads(path.read_bytes())
+    payload, in_tree, out_tree = entry[:3]
+    # The devices the program was compiled for, by id (entries before they were stored: the
+    # first device). Without them JAX loads it onto every device of the process, and a process
+    # with several CPU devices (a campaign's, ``request_cpu_devices``) then fails to run a
+    # one-device program ("Expected args ... to have 2 shards, got: [1]").
+    ids = entry[3] if len(entry) > 3 else [jax.devices()[0].id]
+    by_id = {d.id: d for d in jax.devices()}
+    devices = [by_id[i] for i in ids]
+    return se.deserialize_and_load(payload, in_tree, out_tree, execution_devices=devices)
 
 
 def _store(path: Path, compiled) -> None:
     from jax.experimental import serialize_executable as se
 
     payload, in_tree, out_tree = se.serialize(compiled)
+    ids = [d.id for d in compiled.runtime_executable().local_devices()]
     path.parent.mkdir(parents=True, exist_ok=True)
-    _atomic_write(path, pickle.dumps((payload, in_tree, out_tree), protocol=5))
+    _atomic_write(path, pickle.dumps((payload, in_tree, out_tree, ids), protocol=5))
 
 
 _bypass = {"depth": 0, "saved": None}  # nested / concurrent bypasses (a background compile)
