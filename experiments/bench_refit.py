@@ -13,7 +13,10 @@ against the simulator's truth.
 
 Targets: every fit after the first of its process <= 20 ms (the worst such fit over all
 processes, and the median); yaw at the window start within 1 deg of truth (the worst fit, per
-grade). The machine is shared: its load average is recorded with the numbers.
+grade; and the worst of the fits that report yaw observable: a window without horizontal
+acceleration cannot show yaw, and the fit says so with a large sigma); the yaw errors within 2
+of their own sigma for about 95 % of the fits (an honest sigma). The machine is shared: its load
+average is recorded with the numbers.
 
 Run: ``python experiments/bench_refit.py`` (``--quick``: one drop per grade). Writes
 ``experiments/results/bench_refit.json``.
@@ -33,7 +36,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _common import print_table, target, write_results  # noqa: E402
+from _common import print_table, target, target_range, write_results  # noqa: E402
 from bench_cli import pdpas_command  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
@@ -88,6 +91,9 @@ def main() -> None:
     load_start = os.getloadavg()
     rows, warm_ms, warm_cpu = [], [], []
     yaw_worst = {g: 0.0 for g in GRADES}
+    yaw_z = {g: [] for g in GRADES}  # yaw error / its sigma, every fit
+    yaw_obs = {g: [] for g in GRADES}  # |yaw error| of fits that report yaw observable
+    n_fits = {g: 0 for g in GRADES}
     with tempfile.TemporaryDirectory(prefix="bench-refit-") as tmp:
         root = Path(tmp)
         cache = root / "cache"
@@ -111,6 +117,12 @@ def main() -> None:
                     warm_ms.extend(later)
                     warm_cpu.extend(cpu[1:])
                     yaw_worst[grade] = max(yaw_worst[grade], float(np.max(np.abs(err[:, 2]))))
+                    sig_y = np.array([f["sigma_rpy_deg"][2] for f in fits])
+                    obs = np.array([bool(f["yaw_observable"]) for f in fits])
+                    if run == "warm cache":  # the same fits as the first process's: count once
+                        yaw_z[grade].extend((err[:, 2] / sig_y).tolist())
+                        yaw_obs[grade].extend(np.abs(err[obs, 2]).tolist())
+                        n_fits[grade] += len(fits)
                     rows.append({
                         "drop": f"{scenario} {grade} {seed}", "cache": run, "fits": len(fits),
                         "first_ms": ms[0],
@@ -119,6 +131,8 @@ def main() -> None:
                         "later_median_cpu_ms": statistics.median(cpu[1:]) if later else None,
                         "yaw_max_deg": float(np.max(np.abs(err[:, 2]))),
                         "tilt_max_deg": float(np.max(np.abs(err[:, :2]))),
+                        "yaw_observable": f"{int(obs.sum())}/{len(fits)}",
+                        "yaw_within_2sigma": float(np.mean(np.abs(err[:, 2]) <= 2 * sig_y)),
                         "wall_s": r["wall_s"], "cpu_s": r["cpu_s"],
                     })  # fmt: skip
                     print_table(rows[-1:], list(rows[-1]))
@@ -136,6 +150,17 @@ def main() -> None:
         targets.append(
             target(f"refit {grade}: yaw at the window start vs truth (worst fit)",
                    yaw_worst[grade], 1.0, "deg", True)
+        )  # fmt: skip
+        if yaw_obs[grade]:
+            targets.append(
+                target(f"refit {grade}: yaw vs truth, worst of the {len(yaw_obs[grade])} fits "
+                       f"reporting yaw observable (of {n_fits[grade]})",
+                       max(yaw_obs[grade]), 1.0, "deg", True)
+            )  # fmt: skip
+        z = np.abs(np.asarray(yaw_z[grade]))
+        targets.append(
+            target_range(f"refit {grade}: yaw errors within 2 of their sigma (honest: ~95 %)",
+                         100.0 * float(np.mean(z <= 2.0)), 80.0, 99.5, "%")
         )  # fmt: skip
     write_results(
         __file__, targets, rows=rows, every_s=EVERY_S, margin_s=MARGIN_S,
