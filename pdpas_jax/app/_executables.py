@@ -227,7 +227,10 @@ def _store(path: Path, compiled) -> None:
     from jax.experimental import serialize_executable as se
 
     payload, in_tree, out_tree = se.serialize(compiled)
-    ids = [d.id for d in compiled.runtime_executable().local_devices()]
+    try:
+        ids = [d.id for d in compiled.runtime_executable().local_devices()]
+    except AttributeError:  # a JAX without these accessors: the first device (one-device)
+        ids = [jax.devices()[0].id]
     path.parent.mkdir(parents=True, exist_ok=True)
     _atomic_write(path, pickle.dumps((payload, in_tree, out_tree, ids), protocol=5))
 
