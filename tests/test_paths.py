@@ -158,6 +158,21 @@ def test_stale_entries_of_killed_runs_are_removed_live_ones_kept(tmp_path):
     assert not stale.exists() and live.exists() and other.exists()
 
 
+def test_entry_of_a_reused_process_id_is_stale(tmp_path):
+    """An entry named with this process's id but another start time was written by an earlier
+    process whose id was reused (ids wrap at pid_max): it is stale, this process's own is not."""
+    try:
+        stat = open(f"/proc/{os.getpid()}/stat").read()
+    except OSError:
+        pytest.skip("this system states no process start time")
+    start = int(stat[stat.rindex(")") + 2 :].split()[19])
+    host = temp_name("tmp", "x").split("-")[2]
+    earlier = tmp_path / f".pdpas-tmp-{host}-{os.getpid()}.{start - 1}-0123abcd-drop-a"
+    earlier.mkdir()
+    (tmp_path / temp_name("tmp", "mine")).mkdir()
+    assert stale_entries(tmp_path) == [earlier]
+
+
 def test_killed_publish_is_rolled_forward(tmp_path):
     """A staging folder with the complete marker (killed while publishing) is completed by the
     next run on OUT; one without it is removed."""

@@ -511,12 +511,15 @@ def _write_table(df: pd.DataFrame | _Columns, p: Path) -> None:
 # Temporary entries: ``.pdpas-tmp-<host>-<pid>-<hex>-<name>`` (a folder being built) and
 # ``.pdpas-old-<host>-<pid>-<hex>-<name>`` (an earlier output moved aside while the new one is
 # renamed into place). <host> is 8 hex digits of a hash of the host name, <pid> the writing
-# process. `clean_stale` removes those of this host whose process is gone (killed runs), and
-# those of other hosts after STALE_OTHER_HOST_S; a live run's entries are never touched.
+# process, as ``<pid>.<start>`` where the system states the process's start time (Linux:
+# /proc/<pid>/stat, clock ticks since boot), so that a process id reused by a later process
+# (ids wrap at pid_max, 32768 on many systems) is not taken for the writer. `clean_stale`
+# removes those of this host whose process is gone (killed runs), and those of other hosts
+# after STALE_OTHER_HOST_S; a live run's entries are never touched.
 TMP_PREFIX = ".pdpas-tmp-"
 OLD_PREFIX = ".pdpas-old-"
 STALE_OTHER_HOST_S = 24 * 3600.0
-_TEMP_RE = re.compile(r"^\.pdpas-(tmp|old)-([0-9a-f]{8})-(\d+)-[0-9a-f]{8}(?:-|$)")
+_TEMP_RE = re.compile(r"^\.pdpas-(tmp|old)-([0-9a-f]{8})-(\d+)(?:\.(\d+))?-[0-9a-f]{8}(?:-|$)")
 # Test hook: ``PDPAS_TEST_PAUSE=<point>`` makes the writer stop at that point (after touching
 # the file ``PDPAS_TEST_PAUSE_FILE``, if set) and sleep until killed (tests/test_interrupt.py).
 PAUSE_ENV, PAUSE_FILE_ENV = "PDPAS_TEST_PAUSE", "PDPAS_TEST_PAUSE_FILE"
@@ -531,7 +534,10 @@ def _host_tag() -> str:
 
 def temp_name(kind: Literal["tmp", "old"], name: str) -> str:
     """A temporary entry's name: ``.pdpas-<kind>-<host>-<pid>-<hex>-<name>`` (``TMP_PREFIX``)."""
-    return f".pdpas-{kind}-{_host_tag()}-{os.getpid()}-{uuid.uuid4().hex[:8]}-{name}"
+    pid = os.getpid()
+    start = _process_start(pid)
+    writer = f"{pid}" if start is None else f"{pid}.{start}"
+    return f".pdpas-{kind}-{_host_tag()}-{writer}-{uuid.uuid4().hex[:8]}-{name}"
 
 
 def pause_point(point: str) -> None:
@@ -546,7 +552,23 @@ def pause_point(point: str) -> None:
     time.sleep(float(os.environ.get("PDPAS_TEST_PAUSE_S", "120")))
 
 
-def _pid_alive(pid: int) -> bool:
+def _process_start(pid: int) -> str | None:
+    """The start time of process ``pid`` (field 22 of /proc/<pid>/stat: clock ticks after
+    boot), or None where the system does not say (no /proc, the process is gone)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+        return stat[stat.rindex(")") + 2 :].split()[19]
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def _pid_alive(pid: int, start: str | None = None) -> bool:
+    """Whether the process ``pid`` that wrote an entry still runs; with its ``start`` time
+    (``temp_name``), a live process of that id which started at another time is a later one."""
+    if start is not None:
+        now = _process_start(pid)
+        if now is not None and now != start:
+            return False
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
@@ -573,7 +595,9 @@ def stale_entries(folder: Path) -> list[Path]:
         if not m:
             continue
         if m.group(2) == host:
-            if int(m.group(3)) != os.getpid() and not _pid_alive(int(m.group(3))):
+            pid, start = int(m.group(3)), m.group(4)
+            mine = pid == os.getpid() and start in (None, _process_start(pid))
+            if not mine and not _pid_alive(pid, start):
                 stale.append(Path(e.path))
         else:
             import time
