@@ -93,3 +93,39 @@ def test_bad_window_exits_2_with_a_message(folder, capsys, window, message):
 
 def test_parse_window():
     assert parse_window("1.5:7") == (1.5, 7.0)
+
+
+def test_corrected_by_track_inverts_the_filters_sensor_model():
+    """Increments made from true ones by the filter's sensor model (the stationary span's
+    matrix ``M``, then per-sample scale factors ``s`` and triad rotations ``mu``, then biases)
+    are recovered by :func:`corrected_by_track` to second order in ``s`` and ``mu``; without
+    the scale/rotation track it is :func:`pdpas_jax.correct_imu` with per-sample biases."""
+    import pdpas_jax as pj
+    from pdpas_jax.app._refit import corrected_by_track
+
+    rng = np.random.default_rng(7)
+    n = 400
+    t = np.arange(n) * 0.005
+    true = [rng.normal(size=(n, 3)) * 0.01 for _ in range(2)]
+    z3 = np.zeros(3)
+    mis = rng.normal(size=(3, 3)) * 1e-3
+    errors = pj.SensorErrors(z3, z3, rng.normal(size=3) * 1e-3, z3, mis, np.zeros((3, 3)))
+    bias = [rng.normal(size=(n, 3)) * 1e-3 for _ in range(2)]
+    sensor = rng.normal(size=(n, 12)) * 1e-3
+    measured = []
+    for k, (x, b) in enumerate(zip(true, bias, strict=True)):
+        sc, mi = (errors.gyro_scale, errors.gyro_misalign) if k == 0 else (z3, np.zeros((3, 3)))
+        M = np.eye(3) + np.diag(sc) + mi * (1 - np.eye(3))
+        s_k, mu_k = sensor[:, 3 * k : 3 * k + 3], sensor[:, 6 + 3 * k : 9 + 3 * k]
+        y = x + s_k * x + np.cross(mu_k, x)  # first order: (I + S + [mu x]) x
+        measured.append(y @ M.T + b * 0.005)
+    imu = pj.Imu(t, measured[0], measured[1])
+    track = {"gyro_bias": bias[0], "accel_bias": bias[1], "sensor": sensor}
+    got = corrected_by_track(imu, errors, track)
+    for g, x in zip((got.dtheta_b, got.dv_b), true, strict=True):
+        rel = np.abs(np.asarray(g) - x).max() / np.abs(x).max()
+        assert 1e-8 < rel < 2e-5  # second-order residue of the first-order model, ~(1e-3)^2
+    plain = corrected_by_track(imu, errors, {"gyro_bias": bias[0], "accel_bias": bias[1]})
+    ref = pj.correct_imu(imu, errors._replace(gyro_bias=bias[0], accel_bias=bias[1]))
+    np.testing.assert_allclose(np.asarray(plain.dtheta_b), np.asarray(ref.dtheta_b), atol=1e-15)
+    np.testing.assert_allclose(np.asarray(plain.dv_b), np.asarray(ref.dv_b), atol=1e-15)

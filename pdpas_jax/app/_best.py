@@ -338,9 +338,12 @@ def run_best(
     bias_sigma: tuple[np.ndarray, np.ndarray],
     events: Events,
     log: StepLog,
+    *,
+    sensor_track: bool = False,
 ) -> Solution:
     """Error-state EKF (27 states: scale factors and misalignments too; multi-rate covariance)
-    with GPS blending after exit, then the fixed-interval smoother."""
+    with GPS blending after exit, then the fixed-interval smoother (``sensor_track``: keep the
+    smoothed sensor errors of every sample, :func:`best_solution`)."""
     inp = best_inputs(drop, imu, ic, errors, bias_sigma, events)
     args, dec = best_args(inp)
     # Flights only for now: a campaign's batched drops (_campaign) run one pass, and a drop
@@ -356,7 +359,7 @@ def run_best(
     fix_updates, outage = forward.fix_updates, None
     if drop.settings.kind == "drop":
         smooth, fix_updates, outage = adapt_outage(log, inp, (smooth, fix_updates), gate_lifted)
-    sol = best_solution(inp, smooth, fix_updates, gate_lifted)
+    sol = best_solution(inp, smooth, fix_updates, gate_lifted, sensor_track=sensor_track)
     if noise_info is not None:
         sol.diagnostics["gps_noise_scale"] = noise_info
     if outage is not None:
@@ -440,9 +443,12 @@ def adapt_gps_noise(fixes, fix_updates):
     return scaled, info
 
 
-def best_solution(inp: BestInputs, smooth, fix_updates, gate_lifted: bool) -> Solution:
+def best_solution(
+    inp: BestInputs, smooth, fix_updates, gate_lifted: bool, *, sensor_track: bool = False
+) -> Solution:
     """The best method's :class:`Solution` from a smoother run on :func:`best_inputs`
-    (``smooth``: a SmoothResult, ``fix_updates``: the filter's per-fix UpdateInfo)."""
+    (``smooth``: a SmoothResult, ``fix_updates``: the filter's per-fix UpdateInfo); with
+    ``sensor_track``, its per-sample smoothed sensor errors too (``Solution.sensor_track``)."""
     smooth = trim(smooth, inp.n)
     fixes = inp.fixes
     sig = np.array(smooth.sigma)
@@ -506,7 +512,12 @@ def best_solution(inp: BestInputs, smooth, fix_updates, gate_lifted: bool) -> So
     }
     if inp.start is not None:
         diagnostics["start"] = inp.start
-    return Solution("best", smooth.nav, sigma, fitted, diagnostics)
+    track = None
+    if sensor_track:
+        track = {"gyro_bias": smooth.gyro_bias, "accel_bias": smooth.accel_bias}
+        if n_err > 15:
+            track["sensor"] = np.asarray(smooth.sensor)
+    return Solution("best", smooth.nav, sigma, fitted, diagnostics, track)
 
 
 def sigma_rpy_at(sigma: dict, k: int) -> list[float]:

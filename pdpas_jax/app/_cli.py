@@ -306,6 +306,12 @@ def _parser() -> argparse.ArgumentParser:
     ref.add_argument("--every", type=float, default=5.0, help="window length and spacing, s")
     ref.add_argument("--json", default=None, metavar="FILE", help="write the fits as JSON")
     ref.add_argument("--plot", default=None, metavar="FILE", help="figure of the fitted angles")
+    ref.add_argument(
+        "--sensor-errors", choices=("best", "stationary"), default="best",
+        help="the IMU's corrections: best (default: the best method is run once and its "
+        "smoothed biases, scale factors and misalignments correct every sample) or "
+        "stationary (the stationary span's biases alone, as the paper's loop)",
+    )  # fmt: skip
     ref.add_argument("--repair", action="store_true", help="repair recoverable input problems")
     ref.set_defaults(func=_cmd_refit)
 

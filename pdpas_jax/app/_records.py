@@ -29,6 +29,11 @@ class Solution:
     sigma: dict[str, np.ndarray] | None  # sigma_* columns where the method gives them
     fitted: dict
     diagnostics: dict
+    # The best method's smoothed sensor errors at every sample (host arrays): ``gyro_bias``
+    # (N, 3) rad/s and ``accel_bias`` (N, 3) m/s^2, absolute; ``sensor`` (N, 12) the scale
+    # factors and triad rotations beyond the stationary span's errors (see
+    # :func:`pdpas_jax.app._refit.corrected_by_track`); None for the other methods.
+    sensor_track: dict | None = None
 
 
 def _interp_table(table: pd.DataFrame, t: float, columns: list[str]) -> np.ndarray:

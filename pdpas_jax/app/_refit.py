@@ -5,8 +5,10 @@ window's first sample, fitted to the window's GPS velocities) by hand, one windo
 with MATLAB's ``fminunc``. This is that loop as an interactive tool:
 
 1. the drop is prepared as ``pdpas process`` does (:func:`~pdpas_jax.app._pipeline.prepare_drop`:
-   IMU increments, events, stationary biases, initial conditions from the aircraft) and a
-   forward INS is run from the initial condition;
+   IMU increments, events, stationary biases, initial conditions from the aircraft); with
+   ``--sensor-errors best`` (the default) the best method is run once and its smoothed sensor
+   errors correct every increment (:func:`corrected_by_track`); a forward INS is run from the
+   initial condition;
 2. the windows ``[t, t + every]`` for ``t = T0, T0 + every, ...`` below ``T1`` are fitted in
    order, each from a warm start: the previous window's fitted state carried through its
    window by the INS, with the position reset to the window's first GPS fix (lever arm
@@ -155,6 +157,38 @@ def _state_at(traj: pj.NavState, k: int) -> pj.NavState:
     return jax.tree.map(lambda x: x[k], traj)
 
 
+SENSOR_ERRORS = ("best", "stationary")  # --sensor-errors: where the IMU's corrections come from
+
+
+def corrected_by_track(imu: pj.Imu, errors: pj.SensorErrors, track: dict) -> pj.Imu:
+    """``imu``'s increments corrected, sample by sample, as the best method's filter corrects
+    them (``_estimation.multirate``): with ``M`` the stationary span's scale/misalignment matrix
+    of ``errors``, ``b`` the smoothed absolute bias, ``s`` the smoothed scale factors and ``mu``
+    the smoothed triad rotations (``track``: :attr:`Solution.sensor_track`)::
+
+        x0 = M^-1 (x - b dt),   x_corrected = x0 - s * x0 - mu x x0
+
+    ``dt`` is each row's interval (row 0: the first interval, as :func:`pdpas_jax.correct_imu`).
+    On the host (NumPy): one pass over the record, no program to compile."""
+    t = np.asarray(imu.t, np.float64)
+    dt = np.diff(t)
+    dt = np.concatenate([dt[:1], dt])[:, None]
+    sensor = track.get("sensor")
+    out = []
+    for x, b, scale, mis, k in (
+        (imu.dtheta_b, track["gyro_bias"], errors.gyro_scale, errors.gyro_misalign, 0),
+        (imu.dv_b, track["accel_bias"], errors.accel_scale, errors.accel_misalign, 3),
+    ):
+        off = np.asarray(mis, np.float64) * (1.0 - np.eye(3))
+        M = np.eye(3) + np.diag(np.asarray(scale, np.float64)) + off
+        x0 = (np.asarray(x, np.float64) - np.asarray(b, np.float64) * dt) @ np.linalg.inv(M).T
+        if sensor is not None:
+            s_k, mu_k = sensor[:, k : k + 3], sensor[:, 6 + k : 9 + k]
+            x0 = x0 - s_k * x0 - np.cross(mu_k, x0)
+        out.append(jax.device_put(x0))
+    return pj.Imu(imu.t, out[0], out[1])
+
+
 def refit_drop(
     drop: pj.Drop,
     t0: float,
@@ -162,6 +196,7 @@ def refit_drop(
     every_s: float = DEFAULT_EVERY_S,
     *,
     log: StepLog | None = None,
+    sensor_errors: str = "best",
 ) -> RefitResult:
     """Euler-IC fits over the windows ``[t, t + every_s]``, ``t = t0, t0 + every_s, ...< t1``.
 
@@ -170,6 +205,11 @@ def refit_drop(
         t0, t1: the span of window starts, s on the drop's clock (``trajectory.csv``'s ``t``).
         every_s: window length and spacing, s.
         log: step log (default: silent).
+        sensor_errors: the IMU's corrections: ``"best"`` (default), the best method's smoothed
+            biases, scale factors and misalignments at every sample (the method is run once
+            first; a flight's biases are not the stationary span's, and a window's tilt takes
+            up an accelerometer bias error of ``b / g`` rad); ``"stationary"``, the stationary
+            span's biases alone, as the paper's loop (no best-method run: the quicker start).
 
     Returns:
         :class:`RefitResult`.
@@ -180,6 +220,8 @@ def refit_drop(
     log = log or StepLog(None)
     if not (math.isfinite(every_s) and every_s > 0):
         raise DropError(f"--every must be > 0 s, got {every_s}")
+    if sensor_errors not in SENSOR_ERRORS:
+        raise DropError(f"--sensor-errors must be one of {SENSOR_ERRORS}, got {sensor_errors!r}")
     epoch = drop.epoch
     r0, r1 = t0 - epoch, t1 - epoch  # relative
     t_raw = drop.imu["t"].to_numpy(np.float64)
@@ -191,7 +233,16 @@ def refit_drop(
             f"[{lo + epoch:.3f}, {hi + epoch:.3f}] s (the drop's clock; from first motion)"
         )
     prep = prepare_drop(drop, log)
-    imu = prep.imu
+    imu, errors = prep.imu, prep.errors
+    if sensor_errors == "best":
+        from ._best import run_best
+
+        sol = run_best(
+            drop, prep.imu, prep.ic, prep.errors, prep.bias_sigma, prep.events, log,
+            sensor_track=True,
+        )  # fmt: skip
+        imu = corrected_by_track(prep.imu, prep.errors, sol.sensor_track)
+        errors = pj.SensorErrors(*(np.zeros_like(np.asarray(x)) for x in prep.errors))
     t = np.asarray(imu.t)
     lo, hi = float(t[0]), float(t[-1])
     dt = float(np.median(np.diff(t)))
@@ -223,7 +274,7 @@ def refit_drop(
     head = slice_imu(imu, lo, float(t[k_first]))
     head_p, n_head = pad_imu(head)
     run = log.run("forward INS from the initial condition", pj.mechanize, prep.ic.state, head_p,
-                  prep.errors)  # fmt: skip
+                  errors)  # fmt: skip
     state = _state_at(run, n_head - 1)
     chain_t = [np.asarray(run.t)[:n_head]]
     chain_rpy = [np.asarray(pj.rpy_from_quat(run.q_nb))[:n_head]]
@@ -258,7 +309,7 @@ def refit_drop(
                 guess,
                 window,
                 fixes,
-                errors=prep.errors,
+                errors=errors,
                 lever_arm_b=lever,
                 prior_sigma_rpy_deg=PRIOR_RPY_DEG,
                 prior_sigma_v_m_s=PRIOR_V_M_S,
@@ -280,7 +331,7 @@ def refit_drop(
                 cpu_ms=cpu_ms,
             )
         else:
-            seg = pj.mechanize(state, window, prep.errors, block_size=config.block_size)
+            seg = pj.mechanize(state, window, errors, block_size=config.block_size)
             rpy0 = np.rad2deg(np.asarray(pj.rpy_from_quat(state.q_nb)))
             entry.update(
                 rpy_deg=rpy0.tolist(), sigma_rpy_deg=[math.nan] * 3, ms=0.0, cpu_ms=0.0
@@ -373,7 +424,7 @@ def refit_command(args: argparse.Namespace) -> int:
     drop = pj.load_drop(args.drop, repair=args.repair)
     log = StepLog(print)
     print(f"pdpas refit {args.drop}: windows of {args.every:g} s from {t0:g} to {t1:g} s")
-    result = refit_drop(drop, t0, t1, args.every, log=log)
+    result = refit_drop(drop, t0, t1, args.every, log=log, sensor_errors=args.sensor_errors)
     print_fits(result)
     done = [f["ms"] for f in result.fits if f["fitted"]]
     warm = done[1:] if result.lead_in == 0 else done
