@@ -73,7 +73,7 @@ from ._paper import run_paper
 from ._paths import OutputSet, retarget_report
 from ._prepare import Prepared, bridge_gaps_spans, prepare_drop
 from ._range import check_target, range_summary, write_range_outputs
-from ._records import ProcessResult, Solution
+from ._records import ProcessResult, Solution, initial_rpy_deg
 from ._report import write_report
 from ._sensor_model import noise_spec
 from ._steps import StepLog
@@ -84,11 +84,6 @@ from ._unit import as_unit, with_unit_noise
 def _frame_geometry(lat, lon, h, q_nb, origin):
     # one compiled program per record length, not ~30 eager operations in every process
     return geodetic_to_ned(lat, lon, h, origin), rpy_from_quat(q_nb)
-
-
-# the initial attitude's Euler angles for summary.json: one stored program, not the ~14 eager
-# operations of rpy_from_quat traced, lowered and loaded in every process
-_rpy_jit = jax.jit(rpy_from_quat)
 
 
 def trajectory_frame(sol: Solution, drop: Drop) -> pd.DataFrame:
@@ -266,9 +261,8 @@ def finish_drop(drop: Drop, prep: Prepared, solutions: dict, log: StepLog) -> Pr
         "initial_conditions": {
             **state_record(ic, drop.epoch),
             "sigma": ic.sigma,
-            "rpy_deg": np.rad2deg(
-                np.asarray(_executables.call("ic_rpy", _rpy_jit, np.asarray(ic.state.q_nb)))
-            ).tolist(),
+            # the methods' program for one attitude (one stored executable, not two)
+            "rpy_deg": initial_rpy_deg(ic.state.q_nb).tolist(),
         },
         "stationary_calibration": prep.stationary,
         "methods": {
