@@ -13,7 +13,10 @@ program). The children write and read their bytecode (``PYTHONDONTWRITEBYTECODE`
 for them), as an installed package does.
 
 Run: ``python experiments/bench_cli.py`` (``--quick``: process and --compare only, one warm
-run). Writes ``experiments/results/bench_cli.json``.
+run). Writes ``experiments/results/bench_cli.json``. With ``--against TREE [--rounds N]``
+(TREE: another checkout, e.g. ``git archive main``), warm ``process`` and ``--compare`` of
+this checkout and of TREE alternately, N rounds (``bench_cli_ab.json``): on a shared machine
+the only fair before/after.
 """
 
 import argparse
@@ -46,9 +49,10 @@ def pdpas_command() -> list[str]:
     return [sys.executable, "-c", "import sys; from pdpas_jax.app import main; sys.exit(main())"]
 
 
-def run_cli(args: list[str], cache: Path | None, stats_file: Path) -> dict:
-    """One fresh ``pdpas`` process; wall and CPU seconds, printed steps, compile statistics."""
-    env = {**os.environ, "PYTHONPATH": str(REPO), "PDPAS_COMPILE_STATS": str(stats_file)}
+def run_cli(args: list[str], cache: Path | None, stats_file: Path, tree: Path = REPO) -> dict:
+    """One fresh ``pdpas`` process of the package in ``tree``; wall and CPU seconds, printed
+    steps, compile statistics."""
+    env = {**os.environ, "PYTHONPATH": str(tree), "PDPAS_COMPILE_STATS": str(stats_file)}
     # An installed package has its bytecode (.pyc): without it every process compiles the
     # package's ~100 modules from source again (~0.3 s CPU), a cost no user pays.
     env.pop("PYTHONDONTWRITEBYTECODE", None)
@@ -58,8 +62,9 @@ def run_cli(args: list[str], cache: Path | None, stats_file: Path) -> dict:
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     p = subprocess.run(
-        [*pdpas_command(), *args], capture_output=True, text=True, env=env, timeout=1800
-    )
+        [*pdpas_command(), *args], capture_output=True, text=True, env=env, timeout=1800,
+        cwd=tree,
+    )  # fmt: skip
     wall = time.perf_counter() - t0
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
@@ -238,16 +243,58 @@ def report(results: dict) -> None:
 LOAD_AT_START = os.getloadavg() if hasattr(os, "getloadavg") else None
 
 
+def compare_trees(against: Path, rounds: int, work: Path, drop: Path) -> None:
+    """``--against TREE``: warm ``pdpas process`` and ``--compare`` of this checkout and of
+    TREE (another checkout of the package, e.g. ``git archive main``), alternately, ``rounds``
+    times each after one warming run per tree and command, so that both see the same load
+    (on a shared machine the load changes the CPU time too: OpenBLAS threads spin); results
+    in ``bench_cli_ab.json``."""
+    trees = {"against": against.resolve(), "this": REPO}
+    commands = {"process": ["process", str(drop)], "compare": ["process", str(drop), "--compare"]}
+    runs: dict = {cmd: {k: [] for k in trees} for cmd in commands}
+    for cmd, a in commands.items():
+        for k in range(rounds + 1):
+            for key, tree in trees.items():
+                cache = work / f"cache-ab-{key}"
+                out = work / f"out-ab-{key}"
+                shutil.rmtree(out, ignore_errors=True)
+                r = run_cli([*a, "--out", str(out)], cache, work / "stats-ab.json", tree)
+                if k == 0:
+                    continue  # fills the tree's cache (a first run after an edit compiles)
+                runs[cmd][key].append({n: r[n] for n in ("load_average_before", "wall_s", "cpu_s")})
+                print(f"  {cmd:8s} round {k} {key:8s} wall {r['wall_s']:6.2f} s  cpu "
+                      f"{r['cpu_s']:6.2f} s  load {r['load_average_before'][0]:.2f}", flush=True)
+    targets, summary = [], {}
+    goal = {"process": 3, "compare": 5}
+    for cmd in commands:
+        med = {
+            key: {m: statistics.median(r[m] for r in runs[cmd][key]) for m in ("wall_s", "cpu_s")}
+            for key in trees
+        }
+        summary[cmd] = med
+        for key, label in (("this", "this checkout"), ("against", against.name)):
+            for m in ("wall_s", "cpu_s"):
+                name = f"{cmd} warm, {m[:-2]} (median of {rounds} rounds), {label}"
+                targets.append(target(name, med[key][m], goal[cmd], "s", True))
+    write_results("bench_cli_ab.py", targets, summary=summary, runs=runs, against=str(against),
+                  load_average_at_start=LOAD_AT_START)  # fmt: skip
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--work", type=Path, default=None, help="scratch folder (default: temp)")
     ap.add_argument("--warm", type=int, default=2, help="warm-cache runs per command")
     ap.add_argument("--quick", action="store_true", help="process and --compare only")
+    ap.add_argument("--against", type=Path, help="another checkout: warm runs of both, alternately")
+    ap.add_argument("--rounds", type=int, default=5, help="rounds of --against")
     args = ap.parse_args()
     work = args.work or Path(tempfile.mkdtemp(prefix="pdpas-bench-cli-"))
     work.mkdir(parents=True, exist_ok=True)
     setup_cache = work / "cache-setup"  # simulation is not measured: its own cache
     drop = simulate(work, "cds-short-0", "cds", 0, setup_cache)
+    if args.against:
+        compare_trees(args.against, args.rounds, work, drop)
+        return
     commands = {
         "process": ["process", str(drop)],
         "compare": ["process", str(drop), "--compare"],
