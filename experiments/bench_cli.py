@@ -243,7 +243,7 @@ def report(results: dict) -> None:
 LOAD_AT_START = os.getloadavg() if hasattr(os, "getloadavg") else None
 
 
-def compare_trees(against: Path, rounds: int, work: Path, drop: Path) -> None:
+def compare_trees(against: Path, rounds: int, work: Path, drop: Path, label: str = "") -> None:
     """``--against TREE``: warm ``pdpas process`` and ``--compare`` of this checkout and of
     TREE (another checkout of the package, e.g. ``git archive main``), alternately, ``rounds``
     times each after one warming run per tree and command, so that both see the same load
@@ -272,12 +272,14 @@ def compare_trees(against: Path, rounds: int, work: Path, drop: Path) -> None:
             for key in trees
         }
         summary[cmd] = med
-        for key, label in (("this", "this checkout"), ("against", against.name)):
+        for key, who in (("this", "this checkout"), ("against", against.name)):
             for m in ("wall_s", "cpu_s"):
-                name = f"{cmd} warm, {m[:-2]} (median of {rounds} rounds), {label}"
+                name = f"{cmd} warm, {m[:-2]} (median of {rounds} rounds), {who}"
                 targets.append(target(name, med[key][m], goal[cmd], "s", True))
-    write_results("bench_cli_ab.py", targets, summary=summary, runs=runs, against=str(against),
-                  load_average_at_start=LOAD_AT_START)  # fmt: skip
+    blas = {k: os.environ.get(k) for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")}
+    write_results(f"bench_cli_ab{'_' + label if label else ''}.py", targets, summary=summary,
+                  runs=runs, against=str(against), load_average_at_start=LOAD_AT_START,
+                  blas_threads_environment=blas)  # fmt: skip
 
 
 def main() -> None:
@@ -287,13 +289,14 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="process and --compare only")
     ap.add_argument("--against", type=Path, help="another checkout: warm runs of both, alternately")
     ap.add_argument("--rounds", type=int, default=5, help="rounds of --against")
+    ap.add_argument("--label", default="", help="suffix of --against's results file")
     args = ap.parse_args()
     work = args.work or Path(tempfile.mkdtemp(prefix="pdpas-bench-cli-"))
     work.mkdir(parents=True, exist_ok=True)
     setup_cache = work / "cache-setup"  # simulation is not measured: its own cache
     drop = simulate(work, "cds-short-0", "cds", 0, setup_cache)
     if args.against:
-        compare_trees(args.against, args.rounds, work, drop)
+        compare_trees(args.against, args.rounds, work, drop, args.label)
         return
     commands = {
         "process": ["process", str(drop)],
