@@ -41,11 +41,31 @@ The antenna-to-load-station offset is not observable this way (both sources see 
 its prior sigma stays in the initial condition's position sigma.
 """
 
+import functools
 from typing import NamedTuple
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 import pdpas_jax as pj
+
+
+def _one_blas_thread(fn):
+    """``fn`` run with NumPy's BLAS/LAPACK limited to one thread (``threadpoolctl``). Its
+    matrices are a few hundred rows: one thread does them in tens of milliseconds, while
+    OpenBLAS's threads, spinning beside XLA's and other processes on a busy machine, made the
+    same solves 3-5x slower in wall time and CPU (measured on a 2-core machine: this function
+    on a short CDS drop's 293 fixes, 0.26 s wall / 0.21 s CPU with three spinning processes
+    beside it, 0.075 / 0.045 s with one thread; a warm ``pdpas process``'s start-conditions
+    step, 0.14 s on a quiet machine, took 2.7-5.5 s at load 5-7). Results are unchanged to
+    rounding (~1e-14: the order of BLAS's sums)."""
+
+    @functools.wraps(fn)
+    def limited(*args, **kwargs):
+        with threadpool_limits(limits=1, user_api="blas"):
+            return fn(*args, **kwargs)
+
+    return limited
 
 
 class RunInAntenna(NamedTuple):
@@ -68,6 +88,7 @@ def _bus_position_at(drop: pj.Drop, t: np.ndarray) -> np.ndarray:
     )
 
 
+@_one_blas_thread
 def runin_antenna(
     drop: pj.Drop,
     t: float,
@@ -293,6 +314,7 @@ def _dcm_from_rpy(rpy: np.ndarray) -> np.ndarray:
     )
 
 
+@_one_blas_thread
 def fit_load_station(
     drop: pj.Drop,
     t: float,
