@@ -60,6 +60,7 @@ def test_refit_yaw_within_a_degree_after_gps(cli_run, sim):
         assert np.all(np.abs(err[:2]) < 0.5), (f["t0"], err)
         assert f["sigma_rpy_deg"][2] < 1.0
         assert set(f) >= {"t0", "t1", "rpy_deg", "sigma_rpy_deg", "ms"}
+    assert doc["sensor_errors"] == "best"  # the default: the best method's corrections
 
 
 def test_refit_compiles_once_and_every_window_has_one_shape(cli_run):

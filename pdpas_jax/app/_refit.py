@@ -36,6 +36,7 @@ import argparse
 import json
 import math
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -234,6 +235,14 @@ def refit_drop(
         )
     prep = prepare_drop(drop, log)
     imu, errors = prep.imu, prep.errors
+    if sensor_errors == "best" and any(not g.small for g in prep.gaps):
+        # bridged IMU gaps (a flight's logger dropouts): run_best does not bridge them
+        warnings.warn(
+            f"{drop.settings.name}: the record has bridged IMU gaps; the refit uses the "
+            "stationary span's biases (--sensor-errors stationary)",
+            stacklevel=2,
+        )
+        sensor_errors = "stationary"
     if sensor_errors == "best":
         from ._best import run_best
 
@@ -350,7 +359,11 @@ def refit_drop(
         fix_slots=n_slots,
         chain_t=np.concatenate(chain_t),
         chain_rpy_deg=np.unwrap(np.concatenate(chain_rpy), period=360.0, axis=0),
-        info={"gps_acquired": None if acq is None else acq + epoch, "epoch": epoch},
+        info={
+            "gps_acquired": None if acq is None else acq + epoch,
+            "epoch": epoch,
+            "sensor_errors": sensor_errors,
+        },
     )
 
 
@@ -439,6 +452,7 @@ def refit_command(args: argparse.Namespace) -> int:
             "window": [t0, t1],
             "every_s": args.every,
             "lead_in_fits": result.lead_in,
+            "sensor_errors": result.info["sensor_errors"],
             "compilations": result.compiles,
             "compile_s": result.compile_s,
             "fits": result.fits,
