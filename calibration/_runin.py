@@ -310,6 +310,8 @@ def fit_load_station(
     min_samples: int = 200,
     gyro_bias_b=None,
     imu: pj.Imu | None = None,
+    drift_knot_s: float = 5.0,
+    block_s: float = 1.0,
 ) -> LoadStation | None:
     """The antenna-to-load-station offset from the run-in: the payload's IMU against the 1553
     bus velocity while the load sits at its station (issue 13, "through the antenna-to-load-
@@ -320,12 +322,27 @@ def fit_load_station(
     rotated through the rigging). The payload's own velocity change over the window is its
     specific force integrated, ``V(t) = sum C_nb dv + g dt``; so, at the bus samples,::
 
-        V(t_j) - v_bus(t_j) = C_na,j [w_a,j x] r - v_load(t0) + a_n (t_j - t0) + A_j dpsi
+        V(t_j) - v_bus(t_j) = C_na,j [w_a,j x] r - u(t_j) + A_j dpsi
 
-    with the nuisances ``v_load(t0)``, a constant acceleration error ``a_n`` (gravity model,
-    Coriolis, a mean accelerometer bias) and the payload's tilt error ``dpsi`` (``A_j = sum C_nb
-    [dv x]``), solved by least squares with the stated offset as prior (``prior_sigma_m`` per
-    axis). The aircraft's pitch and yaw rates (the ramp-out attitude change, turbulence) make
+    with the nuisances ``u(t)``, a velocity error that wanders slowly (``v_load(t0)``, the
+    gravity model, Coriolis, and the accelerometer bias's in-run wander integrated: a
+    piecewise-linear spline in time with knots every ``drift_knot_s``), and the payload's tilt
+    error ``dpsi`` (``A_j = sum C_nb [dv x]``), solved by least squares with the stated offset
+    as prior (``prior_sigma_m`` per axis). The rows are averaged over blocks of ``block_s``
+    first: the rate ``w_a`` read from the gyro over one bus interval carries the gyro's white
+    noise (``ARW / sqrt(interval)``), and noise in a regressor biases least squares towards
+    zero (errors in variables), here the offset towards the antenna; over a block the rate's
+    noise is ``sqrt(block / interval)`` times smaller and its bias, which goes with the
+    noise's variance, that many squared. Measured on simulated drops (seeds 1003-1006, three
+    scenarios; offset error RMS along-track / lateral / vertical against truth, the stated
+    offset's own error 0.75 / 0.41 / 0.24 m): the constant acceleration error and the rate
+    of one bus interval left the paper-grade fit at 0.75 / 0.39 / 0.20 m and the consumer
+    fit at 0.54 / 0.37 / 0.10 m (their along-track errors all of one sign, +0.1 to +2.5 m
+    with the drift spline alone: the errors-in-variables bias of a noisy gyro), with the
+    spline and 1 s blocks 0.20 / 0.38 / 0.14 and 0.16 / 0.24 / 0.09 m, their z = error /
+    sigma RMS 0.85-1.1; tactical 0.10 / 0.25 / 0.04 -> 0.09 / 0.18 / 0.06 m.
+
+    The aircraft's pitch and yaw rates (the ramp-out attitude change, turbulence) make
     the along-track component observable; with a steady aircraft the data say nothing and the
     prior is returned unchanged, with its sigma. The velocity noise is the fit's residual,
     inflated by its integrated autocorrelation time (a bus velocity from an INS blend is smooth,
@@ -356,6 +373,10 @@ def fit_load_station(
             fit's sigmas) means the model does not hold (a load not rigid in the aircraft, a
             bad bus word): None.
         min_samples: fewer bus samples in the window give None.
+        drift_knot_s: s, knot spacing of the velocity nuisance's spline (slower than the
+            aircraft's swing that makes the offset observable, faster than a poor
+            accelerometer's bias wander).
+        block_s: s, the rows averaged over blocks of this length (at least one bus interval).
 
     Returns:
         :class:`LoadStation`, or None (no bus, no stated offset, too little data, gated).
@@ -422,14 +443,17 @@ def fit_load_station(
     )
     w_a = w_b @ C_rig.T
     C_na = _dcm_from_rpy(ang[sel])
-    y = (V - vel[sel]).reshape(-1)
+    y = V - vel[sel]
     n = tj.size
-    H = np.zeros((n, 3, 15))
+    # The velocity nuisance u(t): hat functions on knots every drift_knot_s over the window.
+    n_k = max(int(np.ceil((tj[-1] - t0) / drift_knot_s)), 1) + 1
+    hat = np.stack([np.interp(tj, np.linspace(t0, tj[-1], n_k), e) for e in np.eye(n_k)], -1)
+    H = np.zeros((n, 3, 9))
     H[:, :, 0:3] = C_na @ _skew(w_a)
-    H[:, :, 3:6] = -np.eye(3)
-    H[:, :, 6:9] = (tj - t0)[:, None, None] * np.eye(3)
-    H[:, :, 9:12] = Aj
-    H[:, :, 12:15] = -Bj
+    H[:, :, 3:6] = Aj
+    H[:, :, 6:9] = -Bj
+    drift = -(hat[:, None, :, None] * np.eye(3)[None, :, None, :]).reshape(n, 3, 3 * n_k)
+    H = np.concatenate([H, drift], axis=2)
     # The sensor's own errors, to first order about the stated offset: a gyro bias or scale
     # error b changes the rate by C_rig b (resp. C_rig diag(w_b) s), the swing by
     # -C_na [r x] C_rig b; an accelerometer scale error the integrated velocity by
@@ -450,16 +474,25 @@ def fit_load_station(
             sig_extra.append(sigma)
     H = np.concatenate([H, *extra], axis=2) if extra else H
     n_x = H.shape[2]
-    H = H.reshape(-1, n_x)
-    # Priors: the stated offset, the tilt; the velocity and acceleration offsets free.
+    # Rows averaged over blocks of block_s (the latest sample ending the last block): the
+    # gyro's noise in the rate regressor averaged down (docstring: errors in variables).
+    m = max(int(round(block_s / float(np.median(np.diff(tj))))), 1)
+    if m > 1:
+        n_b = n // m
+        H = H[n - n_b * m :].reshape(n_b, m, 3, n_x).mean(1)
+        y = y[n - n_b * m :].reshape(n_b, m, 3).mean(1)
+        tj = tj[n - n_b * m :].reshape(n_b, m).mean(1)
+        n = n_b
+    H, y = H.reshape(-1, n_x), y.reshape(-1)
+    # Priors: the stated offset, the tilt, the accelerometer bias; the velocity nuisance free.
     x0 = np.concatenate([prior, np.zeros(n_x - 3)])
     p_inv = np.diag(
         np.concatenate(
             [
                 np.full(3, prior_sigma_m**-2),
-                np.full(6, 1e-8),
                 np.full(3, tilt_sigma_rad**-2),
                 np.full(3, bias_sigma_m_s2**-2),
+                np.full(3 * n_k, 1e-8),
                 *(np.asarray(x) ** -2 for x in sig_extra),
             ]
         )
@@ -496,4 +529,6 @@ def fit_load_station(
     r, cov_r = x[0:3], cov[0:3, 0:3]
     if np.any(np.abs(r - prior) > gate_sigmas * np.sqrt(prior_sigma_m**2 + np.diag(cov_r))):
         return None
-    return LoadStation(r, cov_r, prior, float(np.sqrt(var)), int(n), float(tj[-1] - tj[0]))
+    return LoadStation(
+        r, cov_r, prior, float(np.sqrt(var)), int(sel.sum()), float(tb[sel][-1] - tb[sel][0])
+    )

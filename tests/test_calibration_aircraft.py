@@ -152,3 +152,29 @@ def _check_load_station_fit(sim):
         ),
     )
     assert cal.fit_load_station(off, t, np.asarray(ic.rigging_rpy)) is None
+    _check_poor_sensor_fit(drop, t, rig, true, fit)
+
+
+def _check_poor_sensor_fit(drop, t, rig, true, fit):
+    """A poor sensor on the same run-in: a paper-grade gyro's white noise (ARW 3 deg/sqrt(h))
+    and a consumer accelerometer's thermal drift (5 mg over the 60 s window, along the
+    aircraft's axis). Noise on the rate regressor biases least squares towards a zero offset
+    (errors in variables: read over one bus interval it put the along-track offset 1-2.5 m
+    towards the antenna), and a drifting bias is not a constant acceleration error: with the
+    rows averaged over 1 s and the velocity nuisance a spline, the fit stays within 0.35 m
+    along-track and within 2.5 of its sigmas on every axis."""
+    imu = pj.imu_from_drop(drop)
+    ti = np.asarray(imu.t)
+    dt = np.diff(ti, prepend=ti[0])[:, None]
+    rng = np.random.default_rng(11)
+    arw = np.deg2rad(3.0) / 60.0  # rad/sqrt(s)
+    dth = np.asarray(imu.dtheta_b) + rng.standard_normal((ti.size, 3)) * arw * np.sqrt(dt)
+    ramp = np.clip((ti - (t - 61.0)) / 60.0, 0.0, 1.0)[:, None] * [5e-3 * 9.80665, 0.0, 0.0]
+    poor = imu._replace(dtheta_b=dth, dv_b=np.asarray(imu.dv_b) + ramp * dt)
+    got = cal.fit_load_station(drop, t, rig, imu=poor, gyro_bias_sigma_rad_s=1e-3)
+    assert got is not None
+    err = got.offset_a - true
+    assert abs(err[0]) < 0.35, err
+    assert np.all(np.abs(err) < 2.5 * np.sqrt(np.diag(got.cov_a))), (err, got.cov_a)
+    # the clean sensor's fit is not made worse by the blocks and the spline
+    assert abs(fit.offset_a[0] - true[0]) < 0.3
