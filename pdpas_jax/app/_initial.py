@@ -37,7 +37,8 @@ OFFSET_SIGMA_M = 0.5
 # a consumer MEMS's real turn-on bias and misalignments (30 mg, 10 mrad x g) are ten times it: a
 # nuisance prior tighter than the sensor pushes what it cannot take into the offset (consumer
 # seed 1001: along-track 1.09 m off, 2.3 of its sigmas; widened: 0.71 m, the stated offset's
-# 0.61 m), while a tactical unit's bias is separated by the data either way.
+# 0.61 m; measured with the fit's first form, before its 1 s blocks and drift spline), while a
+# tactical unit's bias is separated by the data either way.
 FIT_ACCEL_BIAS_WIDENING = 10.0
 
 
