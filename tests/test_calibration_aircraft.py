@@ -153,6 +153,19 @@ def _check_load_station_fit(sim):
     )
     assert cal.fit_load_station(off, t, np.asarray(ic.rigging_rpy)) is None
     _check_poor_sensor_fit(drop, t, rig, true, fit)
+    _check_rigging_error_in_fit(drop, t, rig, true, np.asarray(ic.rigging_sigma))
+
+
+def _check_rigging_error_in_fit(drop, t, rig, true, rigging_sigma):
+    """A rigging yaw 3 deg off (its prior is 2 deg: the clinometer sees roll and pitch only)
+    rotates the rate into the aircraft frame and the fitted offset with it: 0.45 m lateral at
+    4.5 of its sigmas without the rigging's error in the fit, within 2 sigma with it."""
+    off = rig + np.deg2rad([0.0, 0.0, 3.0])
+    plain = cal.fit_load_station(drop, t, off)
+    assert abs(plain.offset_a[1] - true[1]) > 3.0 * np.sqrt(plain.cov_a[1, 1])
+    got = cal.fit_load_station(drop, t, off, rigging_sigma_rad=rigging_sigma)
+    err = got.offset_a - true
+    assert np.all(np.abs(err) < 2.0 * np.sqrt(np.diag(got.cov_a))), (err, got.cov_a)
 
 
 def _check_poor_sensor_fit(drop, t, rig, true, fit):

@@ -116,6 +116,7 @@ def aircraft_initial_conditions(
         accel_scale_sigma=prior.accel_scale,
         gyro_bias_b=None if gyro_bias is None else np.asarray(gyro_bias, np.float64),
         imu=imu,
+        rigging_sigma_rad=np.asarray(ic.rigging_sigma, np.float64),
     )
     if fit is not None:
         C_na = np.asarray(ic.C_na, np.float64)
