@@ -37,7 +37,8 @@ OFFSET_SIGMA_M = 0.5
 # a consumer MEMS's real turn-on bias and misalignments (30 mg, 10 mrad x g) are ten times it: a
 # nuisance prior tighter than the sensor pushes what it cannot take into the offset (consumer
 # seed 1001: along-track 1.09 m off, 2.3 of its sigmas; widened: 0.71 m, the stated offset's
-# 0.61 m), while a tactical unit's bias is separated by the data either way.
+# 0.61 m; measured with the fit's first form, before its 1 s blocks and drift spline), while a
+# tactical unit's bias is separated by the data either way.
 FIT_ACCEL_BIAS_WIDENING = 10.0
 
 
@@ -115,6 +116,7 @@ def aircraft_initial_conditions(
         accel_scale_sigma=prior.accel_scale,
         gyro_bias_b=None if gyro_bias is None else np.asarray(gyro_bias, np.float64),
         imu=imu,
+        rigging_sigma_rad=np.asarray(ic.rigging_sigma, np.float64),
     )
     if fit is not None:
         C_na = np.asarray(ic.C_na, np.float64)
