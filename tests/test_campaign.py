@@ -127,14 +127,16 @@ SHARDED = textwrap.dedent(
         p = prepare_drop(d, StepLog(None))
         inputs.append(best_inputs(d, p.imu, p.ic, p.errors, p.bias_sigma, p.events))
     ticks = []
-    two, _, info2 = run_batch(inputs, done=ticks.append)
-    one, _, info1 = run_batch(inputs, devices=jax.devices()[:1])
+    two, up2, info2 = run_batch(inputs, done=ticks.append)
+    one, up1, info1 = run_batch(inputs, devices=jax.devices()[:1])
     print(json.dumps({
         "devices": len(jax.devices()),
         "info2": info2, "info1": info1, "ticks": len(ticks),
         "max_diff_m": float(np.max(np.abs(two.nav.h_m - one.nav.h_m))),
         "max_diff_rad": float(np.max(np.abs(two.nav.lat_rad - one.nav.lat_rad))),
         "sigma_rel": float(np.max(np.abs(two.sigma - one.sigma) / np.maximum(one.sigma, 1e-12))),
+        "nis_rel": float(np.max(np.abs(up2.nis - up1.nis) / np.maximum(up1.nis, 1e-12))),
+        "applied": bool(np.array_equal(up2.applied, up1.applied)),
     }))
     """
 )
@@ -153,7 +155,14 @@ def test_batch_shards_over_two_cpu_devices(tmp_path):
     assert r["info1"]["devices"] == 1 and r["info1"]["filled"] == 0
     assert r["ticks"] == 4  # one progress tick per drop run, the filler included
     assert r["max_diff_m"] < 1e-9 and r["max_diff_rad"] < 1e-15
-    assert r["sigma_rel"] < 1e-12
+    # The two programs (shard_map and plain jit) may round a few operations differently. The
+    # forward filter's covariance keeps that at rounding level (the innovations' NIS); the
+    # smoothed sigma is the forward variance less the backward information's share, which in
+    # the outage is ~1e4 times the smoothed variance: there a 1e-15 relative change of cov0
+    # changes the smoothed sigma by ~5e-8 relative (seed 23) within one program. A misplaced or
+    # padded drop would be off by O(1).
+    assert r["applied"] and r["nis_rel"] < 1e-12
+    assert r["sigma_rel"] < 1e-6
 
 
 def test_cli_campaign_writes_per_drop_outputs_and_the_table(drops, tmp_path, capsys):

@@ -814,7 +814,11 @@ def _smooth_chunk(carry, xs, p: MRParams, n: int):
 
 def mr_smooth(result: MRFilterResult) -> MRSmoothResult:
     """Fixed-interval smoothing of an :func:`mr_filter` run (MBF over epochs, per-sample
-    corrections interpolated within epochs; module docstring). Pure; ``result.decimation``
+    corrections interpolated within epochs; module docstring). The smoothed variance is the
+    forward variance less the backward information's share (``diag(P) - diag(P Lam P)``), so its
+    rounding error scales with the forward variance: in an outage, where that is ~1e4 times the
+    smoothed, a last-bit change of the inputs moves a smoothed sigma by ~1e-8 of itself (far
+    below anything physical). Pure; ``result.decimation``
     must be a Python int (``jit`` it with :func:`mr_filter`, or restore it inside the jitted
     function)."""
     final = result.final
