@@ -50,6 +50,7 @@ import argparse
 import gc
 import os
 import resource
+import shutil
 import statistics
 import sys
 import tempfile
@@ -356,11 +357,133 @@ def streaming() -> tuple[dict, list[dict]]:
     return table, targets
 
 
+def _tree_rss_bytes(pid: int) -> int:
+    """Resident memory of a process and all its descendants (Linux ``/proc``; 0 when gone)."""
+    total, todo = 0, [pid]
+    while todo:
+        p = todo.pop()
+        try:
+            for line in Path(f"/proc/{p}/status").read_text().splitlines():
+                if line.startswith("VmRSS:"):
+                    total += int(line.split()[1]) * 1024
+            for task in Path(f"/proc/{p}/task").iterdir():
+                todo += [int(c) for c in (task / "children").read_text().split()]
+        except (OSError, ValueError):
+            continue
+    return total
+
+
+def run_cli(argv: list[str], env: dict) -> dict:
+    """One ``pdpas`` command in a fresh process: wall and CPU seconds (the process and its
+    output workers) and the peak resident memory of the whole process tree, sampled every
+    0.1 s."""
+    import subprocess
+    import threading
+
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "pdpas_jax.app", *argv],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    peak = [0]
+
+    def sample():
+        while proc.poll() is None:
+            peak[0] = max(peak[0], _tree_rss_bytes(proc.pid))
+            time.sleep(0.1)
+
+    sampler = threading.Thread(target=sample, daemon=True)
+    sampler.start()
+    c0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    out, _ = proc.communicate()
+    wall = time.perf_counter() - t0
+    sampler.join()
+    c1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (c1.ru_utime - c0.ru_utime) + (c1.ru_stime - c0.ru_stime)
+    if proc.returncode != 0:
+        raise RuntimeError(f"pdpas {argv[0]} failed ({proc.returncode}):\n{out[-3000:]}")
+    return {"wall_s": wall, "cpu_s": cpu, "peak_rss_gb": peak[0] / 1e9, "log_tail": out[-1500:]}
+
+
+def cli_campaign(n: int) -> tuple[dict, list[dict]]:
+    """``pdpas campaign`` of the n ten-minute drop folders as a user runs it, in fresh
+    processes: minimal outputs with an empty compilation cache, then minimal and full outputs
+    with the cache it filled (the drops' batches are the default ``--batch-size``)."""
+    campaign_drops(n)  # simulated into the cache folders if missing
+    folders = [str(CACHE / f"guided-short-{seed:04d}") for seed in range(n)]
+    rows = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        env = dict(os.environ, PDPAS_CACHE_DIR=str(Path(tmp) / "cache"))
+        env["PYTHONPATH"] = str(Path(__file__).resolve().parent.parent)
+        for label, outputs in (
+            ("minimal, empty cache", "minimal"),
+            ("minimal, warm cache", "minimal"),
+            ("full, warm cache", "full"),
+        ):
+            out = Path(tmp) / label.replace(", ", "-").replace(" ", "_")
+            argv = ["campaign", *folders, "--out", str(out), "--outputs", outputs]
+            rows[label] = r = run_cli(argv, env)
+            print(
+                f"  pdpas campaign of {n} ten-minute drops, {label}: {r['wall_s']:.1f} s wall, "
+                f"{r['cpu_s']:.1f} CPU s, peak {r['peak_rss_gb']:.2f} GB",
+                flush=True,
+            )
+            shutil.rmtree(out)
+    table = {"drops": n, "runs": rows, "load_average_end": list(os.getloadavg())}
+    tag = f"{n} drops of 10 min at 200 Hz" if n != 100 else "100 drops of 10 min at 200 Hz"
+    m, f = rows["minimal, warm cache"], rows["full, warm cache"]
+    targets = [
+        target(
+            f"pdpas campaign, {tag}, minimal outputs, warm cache", m["wall_s"], TARGET_S, "s", True
+        ),
+        target(
+            f"pdpas campaign, {tag}, minimal outputs, empty cache",
+            rows["minimal, empty cache"]["wall_s"],
+            TARGET_S,
+            "s",
+            True,
+        ),
+        target(
+            f"pdpas campaign, {tag}, full outputs, warm cache",
+            f["wall_s"],
+            FULL_TARGET_S,
+            "s",
+            True,
+        ),
+        target(
+            f"pdpas campaign, {tag}: peak memory of the process tree",
+            max(r["peak_rss_gb"] for r in rows.values()),
+            PEAK_TARGET_GB,
+            "GB",
+            True,
+        ),
+    ]
+    return table, targets
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--drops", type=int, default=100)
     ap.add_argument("--loop-drops", type=int, default=None, help="default: all drops")
+    ap.add_argument(
+        "--cli",
+        type=int,
+        default=None,
+        metavar="N",
+        help="only `pdpas campaign` of N ten-minute drops in fresh processes (minimal outputs "
+        "with an empty then a warm cache, full outputs warm); writes bench_campaign_cli.json",
+    )
     args = ap.parse_args()
+    if args.cli is not None:
+        table, targets = cli_campaign(args.cli)
+        # bench_campaign_cli.json: the in-process parts' bench_campaign.json stays as it was
+        write_results(
+            str(Path(__file__).with_name("bench_campaign_cli.py")), targets, cli_campaign=table
+        )
+        return
     table, targets = streaming()
     short, short_targets = short_campaign()
     if args.drops == 0:  # the streaming and short-drop parts only
