@@ -602,3 +602,20 @@ def test_rpy_sigma_equals_the_jacobian_of_the_euler_angles():
 
     got, expected = both(jnp.asarray(rpy), jnp.asarray(P))
     np.testing.assert_allclose(got, expected, rtol=1e-9)
+
+
+def test_gate_quantiles_equal_scipys():
+    """The gate's chi-square quantiles (closed form / Newton, no SciPy at run time) equal
+    scipy.stats.chi2.ppf's formula, ``2 gammaincinv(dof / 2, p)``, to a few ulps."""
+    from scipy.special import gammaincinv
+
+    from pdpas_jax._estimation.step import DEFAULT_GATE_PROBABILITY, _chi2_ppf, _chi2_table
+
+    for p in (0.5, 0.9, 0.99, DEFAULT_GATE_PROBABILITY, 1.0 - 1e-9, 1.0 - 1e-13):
+        for dof in (1, 2, 3):
+            want = 2.0 * float(gammaincinv(dof / 2.0, p))
+            assert _chi2_ppf(p, dof) == pytest.approx(want, rel=1e-14, abs=0.0), (p, dof)
+    table = np.asarray(_chi2_table(DEFAULT_GATE_PROBABILITY))
+    assert table[0] == np.inf and table[3] == pytest.approx(21.1075134661604, rel=1e-12)
+    with pytest.raises(ValueError, match="dof"):
+        _chi2_ppf(0.9, 4)

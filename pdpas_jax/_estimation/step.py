@@ -43,7 +43,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
-from scipy.special import gammaincinv
 
 from .._core.rotation import dcm_from_quat
 from .._core.state import Imu, NavState
@@ -417,9 +416,30 @@ def place_fixes(t_steps: Array, t_prev: Array, valid: Array, gps: GpsFixes):
 
 
 def _chi2_ppf(p: float, dof: int) -> float:
-    # scipy.stats.chi2.ppf's own formula, bit for bit: importing scipy.stats costs a second
-    # of every process's start (scipy.special is a fraction of that).
-    return float(2.0 * gammaincinv(dof / 2.0, p))
+    """The chi-square quantile of ``p`` for ``dof`` in 1..3 (the gate's measurement rows), in
+    closed form and without SciPy (scipy.special cost ~0.05 s CPU of every process's start;
+    scipy.stats a second): dof 2 is exact, ``-2 log(1 - p)``; dof 1 and 3 are Newton's
+    method on the upper tail, ``erfc(sqrt(x/2))`` (+ ``sqrt(2x/pi) exp(-x/2)`` for 3), from
+    dof 2's quantile, to the last bits (tests/test_filter.py: within 1e-13 of
+    ``scipy.stats.chi2.ppf``)."""
+    if dof == 2:
+        return -2.0 * math.log1p(-p)
+    if dof not in (1, 3):
+        raise ValueError(f"dof must be 1, 2 or 3, got {dof!r}")
+    q = 1.0 - p  # the upper tail (exact in float for p >= 0.5)
+    x = -2.0 * math.log(q)  # dof 2's quantile: a start on the right side of both
+    for _ in range(100):
+        r = math.sqrt(x / 2.0)
+        tail, pdf = math.erfc(r), math.exp(-x / 2.0) / math.sqrt(2.0 * math.pi * x)
+        if dof == 3:
+            tail += 2.0 * x * pdf
+            pdf *= x
+        step = (tail - q) / pdf  # d tail / dx = -pdf
+        x_new = max(x + step, x / 10.0)
+        if abs(x_new - x) <= 4e-16 * x:
+            return x_new
+        x = x_new
+    return x
 
 
 def _chi2_table(gate_probability: float | None) -> Array:
