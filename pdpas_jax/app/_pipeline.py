@@ -34,6 +34,8 @@ the filter estimates them in flight.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import gc
 import os
 import time
 from collections.abc import Callable
@@ -333,8 +335,34 @@ def write_outputs(
     result: ProcessResult, out_dir: Path, primary: str, log: StepLog, crs: str | None = None
 ) -> Path:
     """trajectory.csv/.parquet (with easting/northing in ``crs``, default the origin's UTM
-    zone), summary.json, track.geojson, track.kml, figures and report.html."""
+    zone), summary.json, track.geojson, track.kml, figures and report.html.
 
+    Written with Python's cyclic garbage collector paused (`collector_paused`)."""
+
+    with collector_paused():
+        return _write_outputs(result, out_dir, primary, log, crs)
+
+
+@contextlib.contextmanager
+def collector_paused():
+    """Python's cyclic garbage collector off for the block (restored as it was after).
+
+    Drawing a drop's figures allocates ~10^5 short-lived Matplotlib objects: that triggers
+    tens of young-generation collections and, every second write or so (at every first write
+    of a process, twice), a full collection, which walks every object of the process (JAX,
+    pandas, the result: ~0.15 s CPU each; ~0.25 s CPU of a fresh process's first write in
+    all). The garbage of one write is a few thousand objects, ~50 MB at most (a 10-minute
+    drop's first write), collected as usual after the block."""
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
+
+
+def _write_outputs(result, out_dir, primary, log, crs) -> Path:
     drop = result.drop
     rel = {m: _relative(f, drop) for m, f in result.frames.items()}
     ev = result.events.as_dict()
