@@ -9,6 +9,7 @@ from PIL import Image
 from pdpas_jax.app._plotting import (
     DPI,
     FigurePool,
+    finish_saves,
     grid,
     new_figure,
     plot_line,
@@ -70,6 +71,21 @@ def test_save_figure_writes_the_pixels_savefig_renders(tmp_path):
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=DPI)
     assert np.array_equal(ours, np.asarray(Image.open(buf).convert("RGB")))
+
+
+def test_background_save_writes_the_same_file_and_reports_errors(tmp_path):
+    """save_figure(background=True): the PNG thread writes the bytes a plain save writes,
+    the canvas drawn on again meanwhile; finish_saves raises a failed write's error."""
+    fig, axes = new_figure(2)
+    _draw(fig, axes, 1)
+    save_figure(fig, tmp_path / "plain.png")
+    save_figure(fig, tmp_path / "background.png", background=True)
+    _draw(fig, axes, 2)  # the next figure on the same canvas before the write is done
+    save_figure(fig, tmp_path / "missing" / "x.png", background=True)
+    with pytest.raises(FileNotFoundError):
+        finish_saves()
+    assert (tmp_path / "background.png").read_bytes() == (tmp_path / "plain.png").read_bytes()
+    finish_saves()  # nothing left pending
 
 
 def test_cached_text_draws_agg_pixels(tmp_path):

@@ -33,6 +33,7 @@ from ._plotting import (
     canvas_figure,
     few_ticks,
     figure_legend,
+    finish_saves,
     grid,
     grid_box,
     minmax_indices,
@@ -243,7 +244,7 @@ def _finish(fig: Figure, axes, title: str, path: Path) -> Path:
         spec = ax.get_subplotspec()
         if spec is not None and spec.is_last_row() and not ax.get_xlabel():
             ax.set_xlabel("time since first motion, s")
-    return save_figure(fig, path)
+    return save_figure(fig, path, background=True)  # on disk at `finish_saves`
 
 
 def _velocity_figure(ctx, solutions, a, b, title, path) -> Path:
@@ -462,7 +463,10 @@ def write_figures(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     with shared_pool().lock:
-        return _draw_figures(out, solutions, drop, events, errors)
+        try:
+            return _draw_figures(out, solutions, drop, events, errors)
+        finally:
+            finish_saves()  # every PNG on disk before the paths are handed out
 
 
 def _draw_figures(out: Path, solutions, drop, events, errors) -> list[Path]:
@@ -553,7 +557,10 @@ def descent_plan_figure(
     pool = shared_pool()
     with pool.lock:
         fig, ax = pool.layout(("descent_plan",), _plan_layout)
-        return _plan(fig, ax, path, w, t, traj, events, impact, target, origin)
+        try:
+            return _plan(fig, ax, path, w, t, traj, events, impact, target, origin)
+        finally:
+            finish_saves()
 
 
 def _plan_layout():

@@ -42,6 +42,7 @@ __all__ = [
     "grid",
     "figure_legend",
     "save_figure",
+    "finish_saves",
     "png_bytes",
 ]
 
@@ -465,11 +466,14 @@ def figure_legend(fig: Figure, handles: list, labels: list[str]) -> None:
     )
 
 
-def save_figure(fig: Figure, path: str | Path) -> Path:
+def save_figure(fig: Figure, path: str | Path, background: bool = False) -> Path:
     """Render ``fig`` with Agg at `DPI` and write it to ``path`` as PNG (`png_bytes`).
 
     A figure of `canvas_figure` (Agg canvas, made at `DPI`) is drawn on its own canvas, which
-    keeps its renderer between figures; any other goes through ``Figure.savefig``."""
+    keeps its renderer between figures; any other goes through ``Figure.savefig``.
+    ``background``: the image is deflated and written by the process's PNG thread
+    (`finish_saves` waits for it): zlib and the file write release the GIL, so they run
+    beside the drawing of the next figure instead of after it (the bytes are the same)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
 
     path = Path(path)
@@ -478,8 +482,46 @@ def save_figure(fig: Figure, path: str | Path) -> Path:
         fig.savefig(path, dpi=DPI, pil_kwargs={"compress_level": 1})
         return path
     canvas.draw()
-    path.write_bytes(png_bytes(np.asarray(canvas.buffer_rgba()), DPI))
+    rgba = np.asarray(canvas.buffer_rgba())
+    if not background:
+        path.write_bytes(png_bytes(rgba, DPI))
+        return path
+    raw = _up_filtered(rgba)  # a new array: the canvas may be drawn on again at once
+    job = _png_thread().submit(_write_png, path, raw, rgba.shape[1], rgba.shape[0], DPI)
+    with _PENDING_LOCK:
+        _PENDING.append(job)
     return path
+
+
+_PNG_THREAD = None
+_PENDING: list = []
+_PENDING_LOCK = threading.Lock()
+
+
+def _png_thread():
+    global _PNG_THREAD
+    with _PENDING_LOCK:
+        if _PNG_THREAD is None:
+            from concurrent.futures import ThreadPoolExecutor
+
+            _PNG_THREAD = ThreadPoolExecutor(1, thread_name_prefix="pdpas-png")
+        return _PNG_THREAD
+
+
+def finish_saves() -> None:
+    """Wait until every PNG `save_figure` (``background=True``) handed to the PNG thread is
+    on disk; raises the first error of one that failed (after waiting for all)."""
+    with _PENDING_LOCK:
+        jobs = list(_PENDING)
+        _PENDING.clear()
+    errors = [job.exception() for job in jobs]
+    for e in errors:
+        if e is not None:
+            raise e
+
+
+def _write_png(path: Path, raw: np.ndarray, w: int, h: int, dpi: float) -> None:
+    path.write_bytes(_png_file(raw, w, h, dpi))
 
 
 def png_bytes(rgba: np.ndarray, dpi: float) -> bytes:
@@ -494,11 +536,24 @@ def png_bytes(rgba: np.ndarray, dpi: float) -> bytes:
     drop's 9 figures, for files ~11 % larger.
     """
     h, w = rgba.shape[:2]
+    return _png_file(_up_filtered(rgba), w, h, dpi)
+
+
+def _up_filtered(rgba: np.ndarray) -> np.ndarray:
+    """The (H, 4 W + 1) rows of PNG's image data: filter byte 2 ("up"), then each byte
+    minus the one above it (mod 256)."""
+    h, w = rgba.shape[:2]
     rows = np.ascontiguousarray(rgba, dtype=np.uint8).reshape(h, w * 4)
     raw = np.empty((h, w * 4 + 1), np.uint8)
     raw[:, 0] = 2  # filter "up": each byte minus the one above it (mod 256)
     raw[0, 1:] = rows[0]
     np.subtract(rows[1:], rows[:-1], out=raw[1:, 1:])
+    return raw
+
+
+def _png_file(raw: np.ndarray, w: int, h: int, dpi: float) -> bytes:
+    """The PNG file of `_up_filtered` rows of a (h, w) RGBA image: deflated at zlib level 1,
+    the resolution in a ``pHYs`` chunk."""
     ppm = round(dpi / 0.0254)
 
     def chunk(tag: bytes, body) -> list:
