@@ -78,6 +78,12 @@ class RunInAntenna(NamedTuple):
     correlated_m: np.ndarray  # (3,) m: the stated sigma's part above it (not averaged)
     fixes: int  # fixes averaged
     span_s: float  # s, first to last fix used
+    # (3, 2) s: the bus's and the receiver's correlation times of the weights, per axis (the
+    # most likely pair of the sweep given the fixes, :func:`_blend_axis`)
+    correlation_times_s: np.ndarray | None = None
+    # (3,): how many of the sweep's 9 pairs the fixes do not reject (9: the data cannot tell
+    # the correlation times; the sigma is the worst case over all of them)
+    times_kept: np.ndarray | None = None
 
 
 def _bus_position_at(drop: pj.Drop, t: np.ndarray) -> np.ndarray:
@@ -180,31 +186,46 @@ def runin_antenna(
     lag_d = np.abs(tg[:, None] - tg[None, :])
     lag_t = np.abs(t_end - tg)
     nominal = (bus_correlation_s, receiver_correlation_s)
+    # The sweep: a third to three times the nominal bus time, half to twice the receiver's.
+    grid = [
+        (bus_correlation_s * fb, receiver_correlation_s * fr)
+        for fb in (1.0 / 3.0, 1.0, 3.0)
+        for fr in (0.5, 1.0, 2.0)
+    ]
     memo: dict = {}  # the decay matrices of these lags, shared by the axes and the sweep
+    # The likelihood of the correlation times on the differences in blocks of at most
+    # LIKELIHOOD_FIXES (blocks of ~1 s on a 5-minute run-in: far shorter than the shortest
+    # time of the sweep, which the averaging hardly changes; 27 factorisations of 300 rows
+    # instead of 1200).
+    m_l = -(-d.shape[0] // _LIKELIHOOD_FIXES)
+    n_l = d.shape[0] // m_l
+    d_l = d[d.shape[0] - n_l * m_l :].reshape(n_l, m_l, 3).mean(1)
+    tg_l = tg[d.shape[0] - n_l * m_l :].reshape(n_l, m_l).mean(1)
+    lag_l = np.abs(tg_l[:, None] - tg_l[None, :])
+    memo_l: dict = {}
     corrected, var = np.empty(3), np.empty(3)
     gps_var = np.empty(3)
+    kept = np.zeros(3, int)
+    tau_ml = np.empty((3, 2))
     for i in range(3):
-        a, var_nom = _conditioning_weights(
-            lag_d, lag_t, bus2[i], corr2[i], white_eff2[i], *nominal, memo=memo
+        est, var[i], accepted, best = _blend_axis(
+            d[:, i],
+            lag_d,
+            lag_t,
+            bus2[i],
+            corr2[i],
+            white_eff2[i],
+            grid,
+            nominal,
+            memo,
+            like=(d_l[:, i], lag_l, white_eff2[i] / m_l, memo_l),
         )
-        corrected[i] = -(a @ d[:, i])  # antenna = bus - e_bus: minus the bus error's estimate
-        # The sigma stated is the largest error variance of these weights over correlation
-        # times from a third to three times the nominal bus figure and half to twice the
-        # receiver's (neither is stated by a drop): an honest sigma where they are off.
-        worst = var_nom
-        for tb_s in (bus_correlation_s / 3.0, bus_correlation_s, 3.0 * bus_correlation_s):
-            for tc_s in (receiver_correlation_s / 2.0, receiver_correlation_s,
-                         2.0 * receiver_correlation_s):  # fmt: skip
-                worst = max(
-                    worst,
-                    _estimator_variance(
-                        a, lag_d, lag_t, bus2[i], corr2[i], white_eff2[i], tb_s, tc_s, memo
-                    ),
-                )
-        var[i] = worst
+        corrected[i] = est
+        kept[i] = len(accepted)
+        tau_ml[i] = best
         # The receiver alone (a bus prior 100 times wider): what the fixes say on their own.
         _, gps_var[i] = _conditioning_weights(
-            lag_d, lag_t, 1e4 * bus2[i], corr2[i], white_eff2[i], *nominal, memo=memo
+            lag_d, lag_t, 1e4 * bus2[i], corr2[i], white_eff2[i], *best, memo=memo
         )
     return RunInAntenna(
         correction_n=corrected,
@@ -214,7 +235,63 @@ def runin_antenna(
         correlated_m=np.sqrt(corr2),
         fixes=int(n),
         span_s=float(tg[-1] - tg[0]),
+        correlation_times_s=tau_ml,
+        times_kept=kept,
     )
+
+
+# The likelihood-ratio bound of the correlation times' confidence region: chi-square of 2
+# degrees of freedom at 95 % (the pair of times; Wilks' theorem), as half the -2 ln LR.
+_REGION_HALF_CHI2 = 0.5 * 5.991
+_LIKELIHOOD_FIXES = 300  # the likelihood's differences averaged in blocks down to this many
+
+
+def _likely_times(d, lag, bus2, corr2, white2, grid, memo=None):
+    """The pairs ``(bus_s, receiver_s)`` of ``grid`` the fix-minus-bus differences ``d`` do
+    not reject, and the most likely one.
+
+    The Gaussian log-likelihood of ``d`` under each pair's covariance (Rasmussen & Williams
+    2006, eq. 5.8), ``L = -d K^-1 d / 2 - log|K| / 2``; a pair is kept while
+    ``2 (L_max - L) <= chi2_2(95 %)`` (the likelihood-ratio confidence region of the two
+    times, Wilks' theorem).
+
+    Returns (the kept pairs, the most likely pair).
+    """
+    logliks = []
+    for bus_s, receiver_s in grid:
+        K, _ = _covariances(lag, lag[-1], bus2, corr2, white2, bus_s, receiver_s, memo)
+        cf = np.linalg.cholesky(K)
+        z = np.linalg.solve(cf, d)
+        logliks.append(-0.5 * float(z @ z) - float(np.sum(np.log(np.diag(cf)))))
+    l_max = max(logliks)
+    kept = [g for g, ll in zip(grid, logliks, strict=True) if l_max - ll <= _REGION_HALF_CHI2]
+    return kept, grid[int(np.argmax(logliks))]
+
+
+def _blend_axis(d, lag_d, lag_t, bus2, corr2, white2, grid, nominal, memo=None, like=None):
+    """One axis of the blend, its correlation times estimated where the fixes tell them.
+
+    The pairs of correlation times the differences do not reject (:func:`_likely_times`, on
+    ``like = (d, lag, white2, memo)``, the differences in coarser blocks, default ``d``'s own)
+    are kept. The weights are the nominal pair's while it is kept (where the likelihood is flat
+    its most likely pair is noise, and weights tuned to it err more over the region), else the
+    most likely pair's; the variance stated is the largest error variance of those weights over
+    the kept pairs. A run-in several correlation times long, whose differences show how fast
+    the receiver's error decorrelates against the bus's wander, keeps a few pairs and states
+    the sigma they allow; a run-in shorter than the correlation times (a flat likelihood) keeps
+    all of them, and the worst case over the whole sweep stands.
+
+    Returns (the antenna correction, its variance, the kept pairs, the pair of the weights).
+    """
+    d_l, lag_l, white2_l, memo_l = (d, lag_d, white2, memo) if like is None else like
+    kept, best = _likely_times(d_l, lag_l, bus2, corr2, white2_l, grid, memo_l)
+    pair = nominal if nominal in kept else best
+    a, _ = _conditioning_weights(lag_d, lag_t, bus2, corr2, white2, *pair, memo=memo)
+    var = max(
+        _estimator_variance(a, lag_d, lag_t, bus2, corr2, white2, bus_s, receiver_s, memo)
+        for bus_s, receiver_s in kept
+    )
+    return -(a @ d), var, kept, pair
 
 
 def _decay(lag, s, memo, tag):
