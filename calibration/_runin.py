@@ -22,9 +22,26 @@ error models, the recent fixes weighed most where the bus error wanders. (A stra
 fitted to ``d`` and read at ``t``, the first form of this blend, missed the bus's wander within
 the window, ~0.5 m over a minute, and stated a sigma without it: on nine of the accuracy
 study's drops its horizontal antenna errors were 1.4-1.6 times its sigma RMS, the
-conditioning's 1.0.) Neither correlation time is stated by a drop: the sigma reported is the
-largest error variance of the weights over correlation times from a third to three times the
-bus figure and half to twice the receiver's, so that it stays honest where they are off.
+conditioning's 1.0.) Neither correlation time is stated by a drop. They are estimated from the
+differences where the differences tell them, and the worst case is kept where they do not: per
+axis, the Gaussian likelihood of ``d`` under each pair of a sweep (a third to three times the
+nominal bus time, half to twice the receiver's: 9 pairs) gives the pairs the data do not reject
+(the 95 % likelihood-ratio region, chi-square of 2 degrees of freedom), and the sigma reported
+is the largest error variance of the weights over those pairs only (the weights the nominal
+pair's while it is kept, else the most likely pair's).
+
+The physics of the rule: ``d`` holds the *sum* of the receiver's and the bus's slowly varying
+errors, and the blend needs their *split* (the bus's share at ``t``). The sum's spectrum tells
+the split only through the two times' different shapes, i.e. from a run-in several receiver
+correlation times long, whose differences show the receiver's part decorrelating against the
+bus's slower wander; the receiver amplitude stays the stated figure's (the level common to the
+whole window is the same for either source). On a run-in shorter than the receiver's
+correlation time (the short simulated drops: ~50 s of fixes against 60 s) the likelihood is
+flat, all 9 pairs are kept and the worst case over the whole sweep stands; a 20-minute run-in
+with a fast receiver and a slow bus keeps ~3 (``tests/test_runin_conditioning.py``). Even with a
+long run-in a fast bus with a slow receiver (100 / 120 s) mimics a slow bus with a fast one
+(900 / 30 s) often enough that the region stays wider than the truth: the rule is conservative
+by construction, never below the error variance of its weights under a kept pair.
 
 What the data say and what is assumed:
 
