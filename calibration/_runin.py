@@ -62,6 +62,7 @@ import functools
 from typing import NamedTuple
 
 import numpy as np
+from scipy.linalg import solve_triangular
 from threadpoolctl import threadpool_limits
 
 import pdpas_jax as pj
@@ -211,9 +212,9 @@ def runin_antenna(
     ]
     memo: dict = {}  # the decay matrices of these lags, shared by the axes and the sweep
     # The likelihood of the correlation times on the differences in blocks of at most
-    # LIKELIHOOD_FIXES (blocks of ~1 s on a 5-minute run-in: far shorter than the shortest
-    # time of the sweep, which the averaging hardly changes; 27 factorisations of 300 rows
-    # instead of 1200).
+    # _LIKELIHOOD_FIXES (blocks of 2 s on a 5-minute run-in, 0.35 s on a short drop's 50 s:
+    # far shorter than the shortest time of the sweep, which the averaging hardly changes;
+    # 27 factorisations of 150 rows instead of up to 1200).
     m_l = -(-d.shape[0] // _LIKELIHOOD_FIXES)
     n_l = d.shape[0] // m_l
     d_l = d[d.shape[0] - n_l * m_l :].reshape(n_l, m_l, 3).mean(1)
@@ -260,7 +261,7 @@ def runin_antenna(
 # The likelihood-ratio bound of the correlation times' confidence region: chi-square of 2
 # degrees of freedom at 95 % (the pair of times; Wilks' theorem), as half the -2 ln LR.
 _REGION_HALF_CHI2 = 0.5 * 5.991
-_LIKELIHOOD_FIXES = 300  # the likelihood's differences averaged in blocks down to this many
+_LIKELIHOOD_FIXES = 150  # the likelihood's differences averaged in blocks down to this many
 
 
 def _likely_times(d, lag, bus2, corr2, white2, grid, memo=None):
@@ -278,7 +279,7 @@ def _likely_times(d, lag, bus2, corr2, white2, grid, memo=None):
     for bus_s, receiver_s in grid:
         K, _ = _covariances(lag, lag[-1], bus2, corr2, white2, bus_s, receiver_s, memo)
         cf = np.linalg.cholesky(K)
-        z = np.linalg.solve(cf, d)
+        z = solve_triangular(cf, d, lower=True, check_finite=False)
         logliks.append(-0.5 * float(z @ z) - float(np.sum(np.log(np.diag(cf)))))
     l_max = max(logliks)
     kept = [g for g, ll in zip(grid, logliks, strict=True) if l_max - ll <= _REGION_HALF_CHI2]
