@@ -41,7 +41,12 @@ flat, all 9 pairs are kept and the worst case over the whole sweep stands; a 20-
 with a fast receiver and a slow bus keeps ~3 (``tests/test_runin_conditioning.py``). Even with a
 long run-in a fast bus with a slow receiver (100 / 120 s) mimics a slow bus with a fast one
 (900 / 30 s) often enough that the region stays wider than the truth: the rule is conservative
-by construction, never below the error variance of its weights under a kept pair.
+by construction, never below the error variance of its weights under a kept pair. Measured on
+the accuracy study's 27 run-ins (seeds 1000-1002, 2000-2002, 3000-3002, modern receiver): 6-9
+pairs kept per axis; the stated sigma 0.62 / 0.64 / 1.19 m RMS (n, e, d) against the nominal
+pair's (the simulator's own times) 0.55 / 0.58 / 1.03 m: the worst case costs 10-15 %. Against
+the true antenna on 30 CDS drops (seeds 1000-1029) the vertical z = error / sigma RMS is 0.84,
+the horizontal 0.7 / 0.76.
 
 What the data say and what is assumed:
 
