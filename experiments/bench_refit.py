@@ -18,7 +18,12 @@ acceleration cannot show yaw, and the fit says so with a large sigma); the yaw e
 of their own sigma for about 95 % of the fits (an honest sigma). The machine is shared: its load
 average is recorded with the numbers.
 
-Run: ``python experiments/bench_refit.py`` (``--quick``: one drop per grade). Writes
+Each fit's sigma is the fit's own (GPS noise) combined with the propagated uncertainty of the
+sensor corrections it applied (``sigma_rpy_fit_deg`` is the first alone; the coverage of both
+is reported).
+
+Run: ``python experiments/bench_refit.py`` (``--quick``: one drop per grade;
+``--one-process``: one process per drop, not two). Writes
 ``experiments/results/bench_refit.json``.
 """
 
@@ -81,6 +86,10 @@ def angle_errors(sim, fits: list[dict]) -> np.ndarray:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="one drop (CDS) per grade")
+    ap.add_argument(
+        "--one-process", action="store_true",
+        help="one process per drop (empty cache), not two: the same fits, half the time",
+    )  # fmt: skip
     args = ap.parse_args()
     import jax
 
@@ -93,6 +102,8 @@ def main() -> None:
     yaw_worst = {g: 0.0 for g in GRADES}
     yaw_z = {g: [] for g in GRADES}  # yaw error / its sigma, every fit
     yaw_obs = {g: [] for g in GRADES}  # |yaw error| of fits that report yaw observable
+    yaw_z_fit = {g: [] for g in GRADES}  # yaw error / the fit's own sigma (without corrections)
+    tilt_z = {g: [] for g in GRADES}  # roll, pitch errors / their sigma
     n_fits = {g: 0 for g in GRADES}
     with tempfile.TemporaryDirectory(prefix="bench-refit-") as tmp:
         root = Path(tmp)
@@ -107,7 +118,8 @@ def main() -> None:
                     ep + sim.truth["t_gps_reacquired"] + MARGIN_S,
                     ep + sim.truth["t_impact"] - MARGIN_S,
                 )
-                for run in ("empty cache", "warm cache"):
+                runs = ("empty cache",) if args.one_process else ("empty cache", "warm cache")
+                for run in runs:
                     r = run_refit(folder, window, cache, root / "fits.json")
                     fits = [f for f in r["doc"]["fits"] if f["fitted"]]
                     ms = [f["ms"] for f in fits]
@@ -119,8 +131,12 @@ def main() -> None:
                     yaw_worst[grade] = max(yaw_worst[grade], float(np.max(np.abs(err[:, 2]))))
                     sig_y = np.array([f["sigma_rpy_deg"][2] for f in fits])
                     obs = np.array([bool(f["yaw_observable"]) for f in fits])
-                    if run == "warm cache":  # the same fits as the first process's: count once
+                    if run == runs[-1]:  # the same fits in every process: count once
                         yaw_z[grade].extend((err[:, 2] / sig_y).tolist())
+                        sig_fit = np.array([f["sigma_rpy_fit_deg"][2] for f in fits])
+                        yaw_z_fit[grade].extend((err[:, 2] / sig_fit).tolist())
+                        sig_t = np.array([f["sigma_rpy_deg"][:2] for f in fits])
+                        tilt_z[grade].extend((err[:, :2] / sig_t).ravel().tolist())
                         yaw_obs[grade].extend(np.abs(err[obs, 2]).tolist())
                         n_fits[grade] += len(fits)
                     rows.append({
@@ -133,6 +149,13 @@ def main() -> None:
                         "tilt_max_deg": float(np.max(np.abs(err[:, :2]))),
                         "yaw_observable": f"{int(obs.sum())}/{len(fits)}",
                         "yaw_within_2sigma": float(np.mean(np.abs(err[:, 2]) <= 2 * sig_y)),
+                        "yaw_sigma_median_deg": float(np.median(sig_y)),
+                        "yaw_sigma_fit_median_deg": float(
+                            np.median([f["sigma_rpy_fit_deg"][2] for f in fits])
+                        ),
+                        "reduced_chi2_median": float(
+                            np.median([f["reduced_chi2"] for f in fits])
+                        ),
                         "wall_s": r["wall_s"], "cpu_s": r["cpu_s"],
                     })  # fmt: skip
                     print_table(rows[-1:], list(rows[-1]))
@@ -162,9 +185,23 @@ def main() -> None:
             target_range(f"refit {grade}: yaw errors within 2 of their sigma (honest: ~95 %)",
                          100.0 * float(np.mean(z <= 2.0)), 80.0, 99.5, "%")
         )  # fmt: skip
+        # information: the fit's own sigma alone (before the corrections' uncertainty was
+        # propagated) and the tilt's sigma
+        z_fit = np.abs(np.asarray(yaw_z_fit[grade]))
+        targets.append(
+            target_range(f"refit {grade}: yaw errors within 2 of the fit's own sigma "
+                         "(without the corrections' uncertainty; the old sigma)",
+                         100.0 * float(np.mean(z_fit <= 2.0)), 80.0, 99.5, "%")
+        )  # fmt: skip
+        z_t = np.abs(np.asarray(tilt_z[grade]))
+        targets.append(
+            target_range(f"refit {grade}: roll, pitch errors within 2 of their sigma",
+                         100.0 * float(np.mean(z_t <= 2.0)), 80.0, 99.5, "%")
+        )  # fmt: skip
     write_results(
         __file__, targets, rows=rows, every_s=EVERY_S, margin_s=MARGIN_S,
         load_average_at_start=load_start, load_average_at_end=os.getloadavg(),
+        processes_per_drop=1 if args.one_process else 2,
     )  # fmt: skip
 
 

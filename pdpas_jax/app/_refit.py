@@ -50,6 +50,7 @@ import pdpas_jax as pj
 from .._core.errors import DropError
 from ._prepare import prepare_drop
 from ._records import PRE_ROLL_S, pad_imu, slice_imu
+from ._sensor_model import sensor_prior
 from ._steps import StepLog
 
 DEG = np.pi / 180.0
@@ -106,7 +107,7 @@ class _Compiled:
         self.compile_s = 0.0
 
     @staticmethod
-    def _fit_and_run(problem, config):
+    def _fit_and_run(problem, sigma_c, config):
         fit = cal.solve_euler_ic(problem, config)
         imu_c = pj.correct_imu(problem.imu, problem.errors)
         run = pj.strapdown(
@@ -116,9 +117,9 @@ class _Compiled:
             block_size=config.block_size,
             iterations=config.picard_iterations,
         )
-        return fit, run
+        return fit, run, correction_covariance(fit, problem, imu_c, run, sigma_c)
 
-    def compile(self, problem):
+    def compile(self, problem, sigma_c):
         """The executable for ``problem``'s shape (compiled on first sight)."""
         key = (
             jax.tree.structure(problem),
@@ -129,13 +130,151 @@ class _Compiled:
             t0 = time.perf_counter()
             exe = (
                 jax.jit(self._fit_and_run, static_argnames=("config",))
-                .lower(problem, config=self.config)
+                .lower(problem, sigma_c, config=self.config)
                 .compile()
             )
             self.compile_s += time.perf_counter() - t0
             self.compiles += 1
             self.cache[key] = exe
         return exe
+
+
+# Errors of the applied corrections whose uncertainty the fit's sigma takes up: gyro, accel
+# biases (3 + 3), scale factors (3 + 3), triad rotations (3 + 3: the antisymmetric part of the
+# misalignment, which the best method estimates) and the symmetric part of the misalignment
+# (3 + 3: yz, xz, xy; no method estimates it, so its sigma is the datasheet class's prior).
+N_CORRECTIONS = 24
+N_ESTIMATED = 18  # the first 18: the best method's smoothed sensor-error states, in its order
+CORRECTION_GROUPS = {
+    "bias": slice(0, 6),
+    "scale": slice(6, 12),
+    "misalignment": slice(12, 18),
+    "symmetric_misalignment": slice(18, 24),
+}
+
+
+def perturbed_imu(imu: pj.Imu, p) -> pj.Imu:
+    """Corrected increments ``imu`` corrected once more by the small errors ``p`` (18,) of
+    the applied corrections, to first order in the filter's sensor model
+    (:func:`corrected_by_track`): ``p = [b_g, b_a, s_g, s_a, mu_g, mu_a]`` (rad/s, m/s^2,
+    dimensionless, rad), each a constant over the window, and ``p[18:24]`` the symmetric
+    misalignments ``[q_g, q_a]`` (rad; ``Q(q)`` symmetric, zero diagonal,
+    ``Q[1, 2] = q[0]``, ``Q[0, 2] = q[1]``, ``Q[0, 1] = q[2]``)::
+
+        x' = x - b dt - s * x - mu x x - Q(q) x
+    """
+    t = imu.t
+    dt = jnp.diff(t)
+    dt = jnp.concatenate([dt[:1], dt])[:, None]
+    out = []
+    for x, k in ((imu.dtheta_b, 0), (imu.dv_b, 3)):
+        b, s, mu, q = p[k : k + 3], p[6 + k : 9 + k], p[12 + k : 15 + k], p[18 + k : 21 + k]
+        out.append(x - b[None, :] * dt - s[None, :] * x - jnp.cross(mu[None, :], x) - x @ _sym(q))
+    return pj.Imu(t, out[0], out[1])
+
+
+def _sym(q):
+    z = jnp.zeros_like(q[..., 0])
+    a, b, c = q[..., 0], q[..., 1], q[..., 2]
+    return jnp.stack(
+        [jnp.stack([z, c, b], -1), jnp.stack([c, z, a], -1), jnp.stack([b, a, z], -1)], -2
+    )
+
+
+def _skew(v):
+    z = jnp.zeros_like(v[..., 0])
+    x, y, w = v[..., 0], v[..., 1], v[..., 2]
+    return jnp.stack(
+        [jnp.stack([z, -w, y], -1), jnp.stack([w, z, -x], -1), jnp.stack([-y, x, z], -1)], -2
+    )
+
+
+def _sym_columns(x):
+    """(..., 3, 3): ``Q(q) x = _sym_columns(x) q`` for :func:`_sym`."""
+    z = jnp.zeros_like(x[..., 0])
+    x0, x1, x2 = x[..., 0], x[..., 1], x[..., 2]
+    return jnp.stack(
+        [jnp.stack([z, x2, x1], -1), jnp.stack([x2, z, x0], -1), jnp.stack([x1, x0, z], -1)], -2
+    )
+
+
+def correction_sensitivity(fit, problem, imu_c: pj.Imu, run: pj.NavState):
+    """``d x_fit / d p`` (P, 18): how the fitted angles and velocity move with errors ``p`` of
+    the applied sensor corrections (:func:`perturbed_imu`), to first order at the solution.
+
+    The fit minimises ``|r(x, p)|^2 + |(x - x0) / sigma_prior|^2``; at its minimum the
+    implicit-function theorem with the Gauss-Newton Hessian gives ``dx/dp = -C J_x^T J_p``,
+    ``C = (J_x^T J_x + prior)^-1`` the fit's own covariance and ``J_x``, ``J_p`` the whitened
+    velocity residuals' Jacobians. These come from the INS error equations along the fitted
+    run ``run`` (not a differentiated strapdown: ``jacfwd`` with P + 18 tangents took five
+    times the fit itself), over a window of seconds (no Earth rate, transport rate or gravity
+    change): the navigation-frame attitude error ``e`` and velocity error ``dv`` obey::
+
+        e_k  = e_0 + sum_j C_j ddtheta_j,      dv_k = dv_0 + sum_j (C_j ddv_j - [C_j dv_j x] e_j)
+
+    and the antenna velocity adds ``-[C (w x l) x] e - C [l x] dw``; ``e_0`` is the rotation of
+    the fitted roll, pitch, yaw."""
+    cov = fit.uncertainty.cov
+    n_x = cov.shape[0]
+    t = imu_c.t
+    n = t.shape[0]
+    dt = jnp.diff(t)
+    C = pj.dcm_from_quat(run.q_nb)  # (N, 3, 3)
+    eye = jnp.broadcast_to(jnp.eye(3), (n - 1, 3, 3))
+    d_theta, d_v = imu_c.dtheta_b[1:], imu_c.dv_b[1:]  # row k: (t[k-1], t[k]]
+
+    def increments(x):  # (N-1, 3, 18) d(increment)/dp of x = dtheta (k = 0) or dv (k = 3)
+        k = 0 if x is d_theta else 3
+        out = jnp.zeros((n - 1, 3, N_CORRECTIONS))
+        out = out.at[:, :, k : k + 3].set(-dt[:, None, None] * eye)
+        out = out.at[:, :, 6 + k : 9 + k].set(-eye * x[:, None, :])
+        out = out.at[:, :, 12 + k : 15 + k].set(_skew(x))  # -mu x x = [x x] mu
+        return out.at[:, :, 18 + k : 21 + k].set(-_sym_columns(x))
+
+    C0 = C[:-1]  # attitude at each interval's start
+    # e_0 as the rotation of roll, pitch, yaw: [e0 x] = dC C^T
+    dC = jax.jacfwd(lambda a: pj.dcm_from_quat(pj.quat_from_rpy(a)))(fit.rpy)  # (3, 3, 3)
+    W = jnp.einsum("ijk,lj->ilk", dC, C[0])  # (3, 3, 3): [e0_k x] for each angle k
+    E0 = jnp.stack([W[2, 1], W[0, 2], W[1, 0]])  # (3, 3): e0 = E0 d(rpy)
+    n_z = n_x + N_CORRECTIONS
+    # attitude error Jacobian at every sample, (N, 3, n_z)
+    de = jnp.einsum("kij,kjl->kil", C0, increments(d_theta))
+    e_p = jnp.concatenate([jnp.zeros((1, 3, N_CORRECTIONS)), jnp.cumsum(de, 0)])
+    e = jnp.concatenate([jnp.broadcast_to(E0, (n, 3, 3)), jnp.zeros((n, 3, n_x - 3)), e_p], axis=2)
+    f_n = jnp.einsum("kij,kj->ki", C0, d_v)
+    dv_p = jnp.einsum("kij,kjl->kil", C0, increments(d_v))
+    ddv = jnp.concatenate([jnp.zeros((n - 1, 3, n_x)), dv_p], axis=2) - jnp.einsum(
+        "kij,kjl->kil", _skew(f_n), e[:-1]
+    )
+    dv = jnp.concatenate([jnp.zeros((1, 3, n_z)), jnp.cumsum(ddv, 0)])
+    if n_x == 6:
+        dv = dv.at[:, :, 3:6].add(jnp.eye(3))
+    # the antenna's lever-arm velocity C (w x l) and its change
+    lever = problem.lever_arm_b
+    w_b = jnp.concatenate([d_theta[:1], d_theta]) / jnp.concatenate([dt[:1], dt])[:, None]
+    a_n = jnp.einsum("kij,kj->ki", C, jnp.cross(w_b, lever))
+    dw = jnp.concatenate([jnp.zeros((1, 3, N_CORRECTIONS)), increments(d_theta)])
+    dw = dw / jnp.concatenate([dt[:1], dt])[:, None, None]
+    dw = jnp.einsum("kij,jm,kml->kil", C, -_skew(lever), dw)
+    dv_ant = dv - jnp.einsum("kij,kjl->kil", _skew(a_n), e)
+    dv_ant = dv_ant.at[:, :, n_x:].add(dw)
+    # at the fixes (linear interpolation between samples, as predict_antenna)
+    fx = problem.fixes
+    ok = fx.weight > 0
+    t_f = jnp.where(ok, fx.t, t[0])
+    k = jnp.clip(jnp.searchsorted(t, t_f) - 1, 0, n - 2)
+    u = ((t_f - t[k]) / (t[k + 1] - t[k]))[:, None, None]
+    at_fix = (1.0 - u) * dv_ant[k] + u * dv_ant[k + 1]  # (M, 3, n_z)
+    J = -(jnp.where(ok, fx.weight, 0.0)[:, None] / fx.sigma_v)[:, :, None] * at_fix
+    J = J.reshape(-1, n_z)
+    return -cov @ (J[:, :n_x].T @ J[:, n_x:])
+
+
+def correction_covariance(fit, problem, imu_c, run, sigma_c):
+    """The sensitivity (P, 18) of :func:`correction_sensitivity` and the covariance (P, P) that
+    errors of sigma ``sigma_c`` (18,), independent, give the fitted parameters."""
+    S = correction_sensitivity(fit, problem, imu_c, run)
+    return S, (S * sigma_c[None, :] ** 2) @ S.T
 
 
 _COMPILED: dict = {}
@@ -188,6 +327,44 @@ def corrected_by_track(imu: pj.Imu, errors: pj.SensorErrors, track: dict) -> pj.
             x0 = x0 - s_k * x0 - np.cross(mu_k, x0)
         out.append(jax.device_put(x0))
     return pj.Imu(imu.t, out[0], out[1])
+
+
+def best_with_sigmas(drop: pj.Drop, prep, log: StepLog):
+    """The best method's solution with its sensor track (:func:`._best.run_best`, step for
+    step) and the smoothed 1-sigma of the sensor-error states at every sample, (N, 18):
+    gyro, accel bias; gyro, accel scale factors; gyro, accel triad rotations (the order of
+    :func:`perturbed_imu`'s ``p``). ``run_best`` keeps only the smoothed values."""
+    from ._best import _passes, _run_filter, adapt_outage, best_args, best_inputs, best_solution
+
+    inp = best_inputs(drop, prep.imu, prep.ic, prep.errors, prep.bias_sigma, prep.events)
+    args, dec = best_args(inp)
+    forward, smooth, gate_lifted, _ = _passes(
+        log, "best: EKF forward + RTS smoother", _run_filter, args, dec,
+        adapt=drop.settings.kind == "flight",
+    )  # fmt: skip
+    fix_updates = forward.fix_updates
+    if drop.settings.kind == "drop":
+        smooth, fix_updates, _ = adapt_outage(log, inp, (smooth, fix_updates), gate_lifted)
+    sol = best_solution(inp, smooth, fix_updates, gate_lifted, sensor_track=True)
+    sig = np.asarray(smooth.sigma)[: inp.n, 9:]
+    if sig.shape[1] < N_ESTIMATED:  # a 15-state filter: no scale / rotation states
+        sig = np.pad(sig, ((0, 0), (0, N_ESTIMATED - sig.shape[1])))
+    pr = sensor_prior(drop)
+    sym = np.repeat([pr.gyro_misalign_rad, pr.accel_misalign_rad], 3)
+    sig = np.concatenate([sig[:, :N_ESTIMATED], np.broadcast_to(sym, (sig.shape[0], 6))], 1)
+    return sol, sig
+
+
+def stationary_sigmas(drop: pj.Drop, bias_sigma) -> np.ndarray:
+    """(18,) 1-sigma of the corrections ``--sensor-errors stationary`` applies: the stationary
+    span's bias sigmas, and the datasheet class's priors of the scale factors and triad
+    rotations (not corrected at all)."""
+    pr = sensor_prior(drop)
+    per = [pr.gyro_scale, pr.accel_scale] + [pr.gyro_misalign_rad, pr.accel_misalign_rad] * 2
+    return np.concatenate(
+        [np.asarray(bias_sigma[0], np.float64), np.asarray(bias_sigma[1], np.float64)]
+        + [np.full(3, float(x)) for x in per]
+    )
 
 
 def refit_drop(
@@ -244,14 +421,11 @@ def refit_drop(
         )
         sensor_errors = "stationary"
     if sensor_errors == "best":
-        from ._best import run_best
-
-        sol = run_best(
-            drop, prep.imu, prep.ic, prep.errors, prep.bias_sigma, prep.events, log,
-            sensor_track=True,
-        )  # fmt: skip
+        sol, sigma_track = best_with_sigmas(drop, prep, log)
         imu = corrected_by_track(prep.imu, prep.errors, sol.sensor_track)
         errors = pj.SensorErrors(*(np.zeros_like(np.asarray(x)) for x in prep.errors))
+    else:
+        sigma_track = stationary_sigmas(drop, prep.bias_sigma)[None, :]
     t = np.asarray(imu.t)
     lo, hi = float(t[0]), float(t[-1])
     dt = float(np.median(np.diff(t)))
@@ -323,18 +497,29 @@ def refit_drop(
                 prior_sigma_rpy_deg=PRIOR_RPY_DEG,
                 prior_sigma_v_m_s=PRIOR_V_M_S,
             )
-            exe = compiled.compile(problem)  # outside the fit's timing
+            sigma_c = jnp.asarray(sigma_track[min(k, len(sigma_track) - 1)])
+            exe = compiled.compile(problem, sigma_c)  # outside the fit's timing
             t_fit, c_fit = time.perf_counter(), time.process_time()
-            fit, seg = exe(problem)
-            jax.block_until_ready((fit, seg))
+            fit, seg, (sens, cov_c) = exe(problem, sigma_c)
+            jax.block_until_ready((fit, seg, cov_c))
             ms = (time.perf_counter() - t_fit) * 1e3
             cpu_ms = (time.process_time() - c_fit) * 1e3  # all threads: a shared machine's
+            var_fit = np.square(np.asarray(fit.uncertainty.sigma[:3]))
+            var_c = np.diagonal(np.asarray(cov_c))[:3]
+            sens = np.asarray(sens)[:3]
+            sig_c = np.asarray(sigma_c)
             entry.update(
                 rpy_deg=np.rad2deg(np.asarray(fit.rpy)).tolist(),
-                sigma_rpy_deg=np.rad2deg(np.asarray(fit.uncertainty.sigma[:3])).tolist(),
+                sigma_rpy_deg=np.rad2deg(np.sqrt(var_fit + var_c)).tolist(),
+                sigma_rpy_fit_deg=np.rad2deg(np.sqrt(var_fit)).tolist(),
+                sigma_rpy_corrections_deg={
+                    name: np.rad2deg(np.sqrt(np.sum((sens[:, sl] * sig_c[sl]) ** 2, 1))).tolist()
+                    for name, sl in CORRECTION_GROUPS.items()
+                },
                 v_n=np.asarray(fit.v_n).tolist(),
                 yaw_observable=bool(fit.yaw_observable),
                 residual_rms_m_s=float(fit.rms),
+                reduced_chi2=float(fit.uncertainty.reduced_chi2),
                 iterations=int(fit.iterations),
                 ms=ms,
                 cpu_ms=cpu_ms,
