@@ -70,15 +70,54 @@ def test_refit_compiles_once_and_every_window_has_one_shape(cli_run):
     assert doc["lead_in_fits"] >= 1  # the window starts after GPS acquisition: a warm chain
 
 
-def test_refit_again_reuses_the_compilation_and_is_fast(sim):
+@pytest.fixture(scope="module")
+def again(sim, cli_run):
     ep = sim.drop.epoch
     t0 = ep + sim.truth["t_gps_reacquired"] + 2.0
-    res = refit_drop(sim.drop, t0, t0 + 30.0, 10.0)
+    return refit_drop(sim.drop, t0, t0 + 30.0, 10.0)
+
+
+def test_refit_again_reuses_the_compilation_and_is_fast(again):
+    res = again
     assert res.compiles == 0  # compiled by the CLI run above (same window shape)
     assert len(res.fits) == 3 and res.lead_in == 0
     ms = [f["ms"] for f in res.fits]
     # About 14 ms on an idle core (2,001 samples); the shared CI machine gets a margin.
     assert np.median(ms) < 150.0, ms
+
+
+def test_refit_sigma_takes_up_the_corrections_uncertainty(again):
+    """The fit's angles move with an error of the applied sensor corrections as its
+    first-order sensitivity says (checked by re-fitting increments with a known error: a
+    gyro triad rotation and a symmetric gyro misalignment about z, which yaw follows, a
+    scale factor, an accelerometer bias), and the reported sigma adds that sensitivity times
+    the corrections' sigmas to the fit's own in quadrature. The fit's own sigma alone (the old
+    one) misses it."""
+    import pdpas_jax as pj
+    from pdpas_jax.app._refit import CORRECTION_GROUPS, _compiled_for, perturbed_imu, window_config
+
+    problem, sigma_c = again.problems[-1]
+    exe = _compiled_for(window_config(again.window_samples)).compile(problem, sigma_c)
+    base = problem._replace(
+        imu=pj.correct_imu(problem.imu, problem.errors), errors=pj.SensorErrors.zeros()
+    )
+    fit0, _, (sens, cov_c) = exe(base, sigma_c)
+    delta = np.zeros(24)
+    delta[[14, 20, 8, 3]] = [3e-3, 3e-3, 5e-3, 0.02]  # rad, rad, -, m/s^2
+    fit1 = exe(base._replace(imu=perturbed_imu(base.imu, delta)), sigma_c)[0]
+    moved = np.asarray(fit1.rpy - fit0.rpy)
+    predicted = np.asarray(sens)[:3] @ delta
+    assert abs(predicted[2]) > 2e-3  # yaw follows the rotations about z (~1:1 when level)
+    np.testing.assert_allclose(moved, predicted, rtol=0.1, atol=2e-5)
+    f = again.fits[-1]
+    var_c = np.rad2deg(np.sqrt(np.diagonal(np.asarray(cov_c))[:3])) ** 2
+    total = np.sqrt(np.square(f["sigma_rpy_fit_deg"]) + var_c)
+    np.testing.assert_allclose(f["sigma_rpy_deg"], total, rtol=1e-9)
+    parts = f["sigma_rpy_corrections_deg"]
+    np.testing.assert_allclose(
+        np.sum([np.square(parts[g]) for g in CORRECTION_GROUPS], axis=0), var_c, rtol=1e-9
+    )
+    assert np.all(np.array(f["sigma_rpy_deg"]) > np.array(f["sigma_rpy_fit_deg"]))
 
 
 @pytest.mark.parametrize(
