@@ -21,9 +21,20 @@ with MATLAB's ``fminunc``. This is that loop as an interactive tool:
    window's forward run) is compiled once, ahead of time, and every later fit is a call of
    the compiled executable.
 
-Output: a table of roll, pitch, yaw at each window start with their 1-sigma (Gauss-Newton,
-``calibration.fit_euler_ic``) and the fit's wall time; ``--json`` writes
-``{"fits": [{"t0", "t1", "rpy_deg", "sigma_rpy_deg", "ms", "cpu_ms", ...}]}`` (``ms`` the
+Sigma: the fit's own 1-sigma (Gauss-Newton, ``calibration.fit_euler_ic``: the GPS velocity
+noise) and, in quadrature, the uncertainty of the sensor corrections it applied: the first-order
+sensitivity of the fitted angles to constant errors of the biases, scale factors, triad
+rotations and the (uncorrected) symmetric misalignment (:func:`correction_sensitivity`, from the
+INS error equations along the fitted run) times their sigmas (the best method's smoothed sigmas
+at the window start, :func:`best_with_sigmas`; the datasheet class's prior for what no method
+estimates; with ``--sensor-errors stationary`` the stationary biases' sigmas and the priors).
+Yaw follows a rotation of the gyro triad about the vertical nearly 1:1, so on consumer units
+(10 mrad misalignments) the corrections' part is as large as the fit's own.
+
+Output: a table of roll, pitch, yaw at each window start with their 1-sigma and the fit's wall
+time; ``--json`` writes ``{"fits": [{"t0", "t1", "rpy_deg", "sigma_rpy_deg", "ms", "cpu_ms",
+...}]}`` (``sigma_rpy_fit_deg`` the fit's own part, ``sigma_rpy_corrections_deg`` the parts
+of the correction groups; ``ms`` the
 fit's wall time, ``cpu_ms`` its CPU time over all threads: on a loaded machine the wall time
 counts the wait for a core; times on the drop's
 clock, like ``trajectory.csv``); ``--plot`` a figure of the fitted angles with their sigmas
@@ -95,6 +106,8 @@ class RefitResult:
     chain_t: np.ndarray  # (K,) s, the refit chain's INS run (relative)
     chain_rpy_deg: np.ndarray  # (K, 3)
     info: dict = field(default_factory=dict)
+    # (EulerProblem, sigma of the corrections (24,)) of every fitted reported window, in order
+    problems: list = field(default_factory=list)
 
 
 class _Compiled:
@@ -189,6 +202,15 @@ def _skew(v):
     )
 
 
+def _bmm(A, B):
+    """``A @ B`` for stacks of 3x3 and 3xK matrices, as an elementwise product and sum."""
+    return jnp.sum(A[..., :, :, None] * B[..., None, :, :], axis=-2)
+
+
+def _bmv(A, x):
+    return jnp.sum(A * x[..., None, :], axis=-1)
+
+
 def _sym_columns(x):
     """(..., 3, 3): ``Q(q) x = _sym_columns(x) q`` for :func:`_sym`."""
     z = jnp.zeros_like(x[..., 0])
@@ -238,25 +260,23 @@ def correction_sensitivity(fit, problem, imu_c: pj.Imu, run: pj.NavState):
     E0 = jnp.stack([W[2, 1], W[0, 2], W[1, 0]])  # (3, 3): e0 = E0 d(rpy)
     n_z = n_x + N_CORRECTIONS
     # attitude error Jacobian at every sample, (N, 3, n_z)
-    de = jnp.einsum("kij,kjl->kil", C0, increments(d_theta))
+    de = _bmm(C0, increments(d_theta))
     e_p = jnp.concatenate([jnp.zeros((1, 3, N_CORRECTIONS)), jnp.cumsum(de, 0)])
     e = jnp.concatenate([jnp.broadcast_to(E0, (n, 3, 3)), jnp.zeros((n, 3, n_x - 3)), e_p], axis=2)
-    f_n = jnp.einsum("kij,kj->ki", C0, d_v)
-    dv_p = jnp.einsum("kij,kjl->kil", C0, increments(d_v))
-    ddv = jnp.concatenate([jnp.zeros((n - 1, 3, n_x)), dv_p], axis=2) - jnp.einsum(
-        "kij,kjl->kil", _skew(f_n), e[:-1]
-    )
+    f_n = _bmv(C0, d_v)
+    dv_p = _bmm(C0, increments(d_v))
+    ddv = jnp.concatenate([jnp.zeros((n - 1, 3, n_x)), dv_p], axis=2) - _bmm(_skew(f_n), e[:-1])
     dv = jnp.concatenate([jnp.zeros((1, 3, n_z)), jnp.cumsum(ddv, 0)])
     if n_x == 6:
         dv = dv.at[:, :, 3:6].add(jnp.eye(3))
     # the antenna's lever-arm velocity C (w x l) and its change
     lever = problem.lever_arm_b
     w_b = jnp.concatenate([d_theta[:1], d_theta]) / jnp.concatenate([dt[:1], dt])[:, None]
-    a_n = jnp.einsum("kij,kj->ki", C, jnp.cross(w_b, lever))
+    a_n = _bmv(C, jnp.cross(w_b, lever))
     dw = jnp.concatenate([jnp.zeros((1, 3, N_CORRECTIONS)), increments(d_theta)])
     dw = dw / jnp.concatenate([dt[:1], dt])[:, None, None]
-    dw = jnp.einsum("kij,jm,kml->kil", C, -_skew(lever), dw)
-    dv_ant = dv - jnp.einsum("kij,kjl->kil", _skew(a_n), e)
+    dw = _bmm(C, _bmm(-_skew(lever), dw))
+    dv_ant = dv - _bmm(_skew(a_n), e)
     dv_ant = dv_ant.at[:, :, n_x:].add(dw)
     # at the fixes (linear interpolation between samples, as predict_antenna)
     fx = problem.fixes
@@ -462,7 +482,7 @@ def refit_drop(
     chain_t = [np.asarray(run.t)[:n_head]]
     chain_rpy = [np.asarray(pj.rpy_from_quat(run.q_nb))[:n_head]]
     fixes_start = prep.events.exit + 0.5 if prep.events.exit is not None else lo
-    fits = []
+    fits, problems = [], []
     for i, w0 in enumerate([*lead, *starts]):
         report = i >= len(lead)
         k = int(np.searchsorted(t, w0 - 1e-9))
@@ -532,6 +552,8 @@ def refit_drop(
             )  # coasting: the INS's angles, no fit
         if report:
             fits.append(entry)
+            if entry["fitted"]:
+                problems.append((problem, sigma_c))
         state = _state_at(seg, n_real - 1)
         chain_t.append(np.asarray(seg.t)[1:n_real])
         chain_rpy.append(np.asarray(pj.rpy_from_quat(seg.q_nb))[1:n_real])
@@ -549,6 +571,7 @@ def refit_drop(
             "epoch": epoch,
             "sensor_errors": sensor_errors,
         },
+        problems=problems,
     )
 
 
