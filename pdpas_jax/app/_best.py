@@ -517,6 +517,8 @@ def best_solution(
         track = {"gyro_bias": smooth.gyro_bias, "accel_bias": smooth.accel_bias}
         if n_err > 15:
             track["sensor"] = np.asarray(smooth.sensor)
+        # their smoothed 1-sigma (N, n_err - 9): biases, then scale factors and misalignments
+        track["sigma"] = np.asarray(smooth.sigma)[: inp.n, 9:]
     return Solution("best", smooth.nav, sigma, fitted, diagnostics, track)
 
 

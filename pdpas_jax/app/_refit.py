@@ -350,23 +350,17 @@ def corrected_by_track(imu: pj.Imu, errors: pj.SensorErrors, track: dict) -> pj.
 
 
 def best_with_sigmas(drop: pj.Drop, prep, log: StepLog):
-    """The best method's solution with its sensor track (:func:`._best.run_best`, step for
-    step) and the smoothed 1-sigma of the sensor-error states at every sample, (N, 18):
-    gyro, accel bias; gyro, accel scale factors; gyro, accel triad rotations (the order of
-    :func:`perturbed_imu`'s ``p``). ``run_best`` keeps only the smoothed values."""
-    from ._best import _passes, _run_filter, adapt_outage, best_args, best_inputs, best_solution
+    """The best method's solution with its sensor track (:func:`._best.run_best`) and the
+    smoothed 1-sigma of the sensor-error states at every sample, (N, 24): gyro, accel bias;
+    gyro, accel scale factors; gyro, accel triad rotations (the order of
+    :func:`perturbed_imu`'s ``p``); then the symmetric misalignments, which no method
+    estimates: the datasheet class's prior."""
+    from ._best import run_best
 
-    inp = best_inputs(drop, prep.imu, prep.ic, prep.errors, prep.bias_sigma, prep.events)
-    args, dec = best_args(inp)
-    forward, smooth, gate_lifted, _ = _passes(
-        log, "best: EKF forward + RTS smoother", _run_filter, args, dec,
-        adapt=drop.settings.kind == "flight",
-    )  # fmt: skip
-    fix_updates = forward.fix_updates
-    if drop.settings.kind == "drop":
-        smooth, fix_updates, _ = adapt_outage(log, inp, (smooth, fix_updates), gate_lifted)
-    sol = best_solution(inp, smooth, fix_updates, gate_lifted, sensor_track=True)
-    sig = np.asarray(smooth.sigma)[: inp.n, 9:]
+    sol = run_best(
+        drop, prep.imu, prep.ic, prep.errors, prep.bias_sigma, prep.events, log, sensor_track=True
+    )
+    sig = np.asarray(sol.sensor_track["sigma"])
     if sig.shape[1] < N_ESTIMATED:  # a 15-state filter: no scale / rotation states
         sig = np.pad(sig, ((0, 0), (0, N_ESTIMATED - sig.shape[1])))
     pr = sensor_prior(drop)
