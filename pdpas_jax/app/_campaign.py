@@ -362,9 +362,7 @@ def process_campaign(
     bar = _Progress(len(prepared), "drops filtered and smoothed", tick_out)
     for names_b in batches:
         inputs = [prepared[n][2] for n in names_b]
-        smooth, updates, info = run_batch(
-            inputs, lanes=lanes, devices=devices, done=bar.ticks()
-        )
+        smooth, updates, info = run_batch(inputs, lanes=lanes, devices=devices, done=bar.ticks())
         bar.advance(len(names_b))
         info_rows.append(info)
         for k, n in enumerate(names_b):
@@ -400,6 +398,7 @@ def process_campaign(
             smooth, updates, outage[name] = adapt_outage(log, inp, (smooth, updates), lifted)
             outputs[name] = (smooth, updates, lifted)
     timings["outage model adapted"] = time.perf_counter() - t4
+    _step_line(say, "outage model adapted", timings["outage model adapted"])
 
     t3 = time.perf_counter()
     results: dict[str, ProcessResult] = {}
@@ -416,6 +415,11 @@ def process_campaign(
         except (ValueError, FloatingPointError) as e:
             failures[name] = f"{type(e).__name__}: {e}"
     timings["tables and error analysis"] = time.perf_counter() - t3
+    _step_line(
+        say,
+        f"tables and error analysis ({len(results)} drops)",
+        timings["tables and error analysis"],
+    )
     timings["total"] = time.perf_counter() - t0
     return CampaignResult(results, failures, timings, info_rows)
 
@@ -566,7 +570,6 @@ def campaign_command(args) -> int:
     (`output_workers`)."""
     import pandas as pd
 
-
     out = Path(args.out)
     t0 = time.perf_counter()
     folders = [Path(d) for d in args.drops]
@@ -592,8 +595,13 @@ def campaign_command(args) -> int:
                 print(f"drops {i + 1}-{i + len(part)} of {len(folders)}")
             _check_batch_memory(part, size)
             result = process_campaign(
-                part, batch_size=size, repair=args.repair, progress=print, names=names,
-                calibration=unit, methods=methods,
+                part,
+                batch_size=size,
+                repair=args.repair,
+                progress=print,
+                names=names,
+                calibration=unit,
+                methods=methods,
             )
             bar = _Progress(len(result.results), "drop outputs written", _stderr)
             t1 = time.perf_counter()
