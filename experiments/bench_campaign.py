@@ -89,6 +89,15 @@ SHORT_TARGET_X = 100.0
 
 def campaign_drops(n: int) -> list:
     """The n benchmark drops, simulated into the cache on first use, loaded from it."""
+    folders = campaign_folders(n)
+    t0 = time.perf_counter()
+    drops = [load_drop(f) for f in folders]
+    print(f"loaded {n} drops in {time.perf_counter() - t0:.1f} s")
+    return drops
+
+
+def campaign_folders(n: int) -> list[Path]:
+    """The n benchmark drops' folders, simulated into the cache where missing."""
     CACHE.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     for seed in range(n):
@@ -99,10 +108,7 @@ def campaign_drops(n: int) -> list:
             )
             sim.write(folder, format="parquet", overwrite=True)
             print(f"  simulated {folder.name} ({time.perf_counter() - t0:.0f} s)", flush=True)
-    t0 = time.perf_counter()
-    drops = [load_drop(CACHE / f"guided-short-{seed:04d}") for seed in range(n)]
-    print(f"loaded {n} drops in {time.perf_counter() - t0:.1f} s")
-    return drops
+    return [CACHE / f"guided-short-{seed:04d}" for seed in range(n)]
 
 
 def processed_samples(drop) -> int:
@@ -412,8 +418,7 @@ def cli_campaign(n: int) -> tuple[dict, list[dict]]:
     """``pdpas campaign`` of the n ten-minute drop folders as a user runs it, in fresh
     processes: minimal outputs with an empty compilation cache, then minimal and full outputs
     with the cache it filled (the drops' batches are the default ``--batch-size``)."""
-    campaign_drops(n)  # simulated into the cache folders if missing
-    folders = [str(CACHE / f"guided-short-{seed:04d}") for seed in range(n)]
+    folders = [str(f) for f in campaign_folders(n)]  # not loaded here: the command loads them
     rows = {}
     with tempfile.TemporaryDirectory() as tmp:
         env = dict(os.environ, PDPAS_CACHE_DIR=str(Path(tmp) / "cache"))
