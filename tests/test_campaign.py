@@ -198,6 +198,14 @@ def test_cli_campaign_writes_per_drop_outputs_and_the_table(drops, tmp_path, cap
     assert all(d.settings.name in html for d in drops[:2]) and "data:image/png;base64" in html
 
 
+def test_cli_batch_size_default_is_the_campaigns():
+    from pdpas_jax.app._campaign import MAX_BATCH
+    from pdpas_jax.app._cli import _parser
+
+    args = _parser().parse_args(["campaign", "some-drop", "--out", "out"])
+    assert args.batch_size == MAX_BATCH == 16
+
+
 def test_cli_montecarlo_rejects_bad_requests(tmp_path, capsys):
     from pdpas_jax.app._cli import main
 

@@ -75,7 +75,10 @@ OUTPUTS = ("full", "minimal")
 #: environment variable: the number of output worker processes (0: write in this process)
 WORKERS_ENV = "PDPAS_OUTPUT_WORKERS"
 
-MAX_BATCH = 32  # drops per compiled call (memory: ~120 MB per 10-minute 200 Hz drop in all)
+# Drops per compiled call. A campaign holds two batches at once (one computing, one being
+# written): on 10-minute 200 Hz drops 16 keeps the process tree at ~5.6 GB against 7.4 GB
+# for 32, at the same speed (bench_campaign's 48 drops, warm: 135 s / 133 s wall).
+MAX_BATCH = 16
 
 
 def default_lanes() -> int | None:
@@ -552,8 +555,8 @@ def campaign_command(args) -> int:
     """``pdpas campaign DROPS... --out OUT``: process, write per-drop outputs and the table.
 
     The folders are processed ``--batch-size`` at a time (one compiled call each); a batch's
-    outputs are written and its results released before the next is loaded, so memory stays
-    that of one batch (about 120 MB per 10-minute 200 Hz drop, truth included). A batch whose
+    outputs are written (while the next computes) and its results then released, so memory
+    stays that of two batches (about 120 MB per 10-minute 200 Hz drop, truth included). A batch whose
     estimated memory exceeds what is available is refused before loading (exit status 2).
 
     Outputs (``docs/outputs.md``): each drop's in ``OUT/<output name>/``, the output name

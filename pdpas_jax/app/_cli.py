@@ -278,8 +278,8 @@ def _parser() -> argparse.ArgumentParser:
     )
     camp.add_argument("drops", nargs="+", help="drop folders")
     camp.add_argument("--out", required=True)
-    camp.add_argument(
-        "--batch-size", type=int, default=32, help="drops per compiled call (memory bound)"
+    camp.add_argument(  # the default is _campaign.MAX_BATCH (not imported: no JAX to parse)
+        "--batch-size", type=int, default=16, help="drops per compiled call (memory bound)"
     )
     camp.add_argument("--repair", action="store_true", help="repair recoverable input problems")
     camp.add_argument("--crs", default=None, metavar="EPSG:NNNN", help=_CRS_HELP)
