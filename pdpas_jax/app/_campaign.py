@@ -556,8 +556,9 @@ def campaign_command(args) -> int:
 
     The folders are processed ``--batch-size`` at a time (one compiled call each); a batch's
     outputs are written (while the next computes) and its results then released, so memory
-    stays that of two batches (about 120 MB per 10-minute 200 Hz drop, truth included). A batch whose
-    estimated memory exceeds what is available is refused before loading (exit status 2).
+    stays that of two batches (about 120 MB per 10-minute 200 Hz drop, truth included). A
+    batch whose estimated memory exceeds what is available is refused before loading (exit
+    status 2).
 
     Outputs (``docs/outputs.md``): each drop's in ``OUT/<output name>/``, the output name
     being the drop name made safe and unique across all batches (`OutputNames`; renames are
