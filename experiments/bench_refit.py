@@ -180,24 +180,17 @@ def main() -> None:
                        f"reporting yaw observable (of {n_fits[grade]})",
                        max(yaw_obs[grade]), 1.0, "deg", True)
             )  # fmt: skip
-        z = np.abs(np.asarray(yaw_z[grade]))
-        targets.append(
-            target_range(f"refit {grade}: yaw errors within 2 of their sigma (honest: ~95 %)",
-                         100.0 * float(np.mean(z <= 2.0)), 80.0, 99.5, "%")
-        )  # fmt: skip
-        # information: the fit's own sigma alone (before the corrections' uncertainty was
-        # propagated) and the tilt's sigma
-        z_fit = np.abs(np.asarray(yaw_z_fit[grade]))
-        targets.append(
-            target_range(f"refit {grade}: yaw errors within 2 of the fit's own sigma "
-                         "(without the corrections' uncertainty; the old sigma)",
-                         100.0 * float(np.mean(z_fit <= 2.0)), 80.0, 99.5, "%")
-        )  # fmt: skip
-        z_t = np.abs(np.asarray(tilt_z[grade]))
-        targets.append(
-            target_range(f"refit {grade}: roll, pitch errors within 2 of their sigma",
-                         100.0 * float(np.mean(z_t <= 2.0)), 80.0, 99.5, "%")
-        )  # fmt: skip
+        # the first the target; then, for information, the fit's own sigma alone (before the
+        # corrections' uncertainty was propagated) and the tilt's sigma
+        for what, zs in (
+            ("yaw errors within 2 of their sigma (honest: ~95 %)", yaw_z),
+            ("yaw errors within 2 of the fit's own sigma (without the corrections' "
+             "uncertainty; the old sigma)", yaw_z_fit),
+            ("roll, pitch errors within 2 of their sigma", tilt_z),
+        ):  # fmt: skip
+            z = np.abs(np.asarray(zs[grade]))
+            name = f"refit {grade}: {what}"
+            targets.append(target_range(name, 100.0 * float(np.mean(z <= 2.0)), 80.0, 99.5, "%"))
     write_results(
         __file__, targets, rows=rows, every_s=EVERY_S, margin_s=MARGIN_S,
         load_average_at_start=load_start, load_average_at_end=os.getloadavg(),

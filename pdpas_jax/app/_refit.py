@@ -167,7 +167,7 @@ CORRECTION_GROUPS = {
 
 
 def perturbed_imu(imu: pj.Imu, p) -> pj.Imu:
-    """Corrected increments ``imu`` corrected once more by the small errors ``p`` (18,) of
+    """Corrected increments ``imu`` corrected once more by the small errors ``p`` (24,) of
     the applied corrections, to first order in the filter's sensor model
     (:func:`corrected_by_track`): ``p = [b_g, b_a, s_g, s_a, mu_g, mu_a]`` (rad/s, m/s^2,
     dimensionless, rad), each a constant over the window, and ``p[18:24]`` the symmetric
@@ -194,23 +194,6 @@ def _sym(q):
     )
 
 
-def _skew(v):
-    z = jnp.zeros_like(v[..., 0])
-    x, y, w = v[..., 0], v[..., 1], v[..., 2]
-    return jnp.stack(
-        [jnp.stack([z, -w, y], -1), jnp.stack([w, z, -x], -1), jnp.stack([-y, x, z], -1)], -2
-    )
-
-
-def _bmm(A, B):
-    """``A @ B`` for stacks of 3x3 and 3xK matrices, as an elementwise product and sum."""
-    return jnp.sum(A[..., :, :, None] * B[..., None, :, :], axis=-2)
-
-
-def _bmv(A, x):
-    return jnp.sum(A * x[..., None, :], axis=-1)
-
-
 def _sym_columns(x):
     """(..., 3, 3): ``Q(q) x = _sym_columns(x) q`` for :func:`_sym`."""
     z = jnp.zeros_like(x[..., 0])
@@ -221,7 +204,7 @@ def _sym_columns(x):
 
 
 def correction_sensitivity(fit, problem, imu_c: pj.Imu, run: pj.NavState):
-    """``d x_fit / d p`` (P, 18): how the fitted angles and velocity move with errors ``p`` of
+    """``d x_fit / d p`` (P, 24): how the fitted angles and velocity move with errors ``p`` of
     the applied sensor corrections (:func:`perturbed_imu`), to first order at the solution.
 
     The fit minimises ``|r(x, p)|^2 + |(x - x0) / sigma_prior|^2``; at its minimum the
@@ -245,12 +228,12 @@ def correction_sensitivity(fit, problem, imu_c: pj.Imu, run: pj.NavState):
     eye = jnp.broadcast_to(jnp.eye(3), (n - 1, 3, 3))
     d_theta, d_v = imu_c.dtheta_b[1:], imu_c.dv_b[1:]  # row k: (t[k-1], t[k]]
 
-    def increments(x):  # (N-1, 3, 18) d(increment)/dp of x = dtheta (k = 0) or dv (k = 3)
+    def increments(x):  # (N-1, 3, 24) d(increment)/dp of x = dtheta (k = 0) or dv (k = 3)
         k = 0 if x is d_theta else 3
         out = jnp.zeros((n - 1, 3, N_CORRECTIONS))
         out = out.at[:, :, k : k + 3].set(-dt[:, None, None] * eye)
         out = out.at[:, :, 6 + k : 9 + k].set(-eye * x[:, None, :])
-        out = out.at[:, :, 12 + k : 15 + k].set(_skew(x))  # -mu x x = [x x] mu
+        out = out.at[:, :, 12 + k : 15 + k].set(pj.skew(x))  # -mu x x = [x x] mu
         return out.at[:, :, 18 + k : 21 + k].set(-_sym_columns(x))
 
     C0 = C[:-1]  # attitude at each interval's start
@@ -260,23 +243,23 @@ def correction_sensitivity(fit, problem, imu_c: pj.Imu, run: pj.NavState):
     E0 = jnp.stack([W[2, 1], W[0, 2], W[1, 0]])  # (3, 3): e0 = E0 d(rpy)
     n_z = n_x + N_CORRECTIONS
     # attitude error Jacobian at every sample, (N, 3, n_z)
-    de = _bmm(C0, increments(d_theta))
+    de = C0 @ increments(d_theta)
     e_p = jnp.concatenate([jnp.zeros((1, 3, N_CORRECTIONS)), jnp.cumsum(de, 0)])
     e = jnp.concatenate([jnp.broadcast_to(E0, (n, 3, 3)), jnp.zeros((n, 3, n_x - 3)), e_p], axis=2)
-    f_n = _bmv(C0, d_v)
-    dv_p = _bmm(C0, increments(d_v))
-    ddv = jnp.concatenate([jnp.zeros((n - 1, 3, n_x)), dv_p], axis=2) - _bmm(_skew(f_n), e[:-1])
+    f_n = jnp.einsum("nij,nj->ni", C0, d_v)
+    dv_p = C0 @ increments(d_v)
+    ddv = jnp.concatenate([jnp.zeros((n - 1, 3, n_x)), dv_p], axis=2) - pj.skew(f_n) @ e[:-1]
     dv = jnp.concatenate([jnp.zeros((1, 3, n_z)), jnp.cumsum(ddv, 0)])
     if n_x == 6:
         dv = dv.at[:, :, 3:6].add(jnp.eye(3))
     # the antenna's lever-arm velocity C (w x l) and its change
     lever = problem.lever_arm_b
     w_b = jnp.concatenate([d_theta[:1], d_theta]) / jnp.concatenate([dt[:1], dt])[:, None]
-    a_n = _bmv(C, jnp.cross(w_b, lever))
+    a_n = jnp.einsum("nij,nj->ni", C, jnp.cross(w_b, lever))
     dw = jnp.concatenate([jnp.zeros((1, 3, N_CORRECTIONS)), increments(d_theta)])
     dw = dw / jnp.concatenate([dt[:1], dt])[:, None, None]
-    dw = _bmm(C, _bmm(-_skew(lever), dw))
-    dv_ant = dv - _bmm(_skew(a_n), e)
+    dw = C @ (-pj.skew(lever) @ dw)
+    dv_ant = dv - pj.skew(a_n) @ e
     dv_ant = dv_ant.at[:, :, n_x:].add(dw)
     # at the fixes (linear interpolation between samples, as predict_antenna)
     fx = problem.fixes
@@ -291,8 +274,8 @@ def correction_sensitivity(fit, problem, imu_c: pj.Imu, run: pj.NavState):
 
 
 def correction_covariance(fit, problem, imu_c, run, sigma_c):
-    """The sensitivity (P, 18) of :func:`correction_sensitivity` and the covariance (P, P) that
-    errors of sigma ``sigma_c`` (18,), independent, give the fitted parameters."""
+    """The sensitivity (P, 24) of :func:`correction_sensitivity` and the covariance (P, P) that
+    errors of sigma ``sigma_c`` (24,), independent, give the fitted parameters."""
     S = correction_sensitivity(fit, problem, imu_c, run)
     return S, (S * sigma_c[None, :] ** 2) @ S.T
 
@@ -370,9 +353,9 @@ def best_with_sigmas(drop: pj.Drop, prep, log: StepLog):
 
 
 def stationary_sigmas(drop: pj.Drop, bias_sigma) -> np.ndarray:
-    """(18,) 1-sigma of the corrections ``--sensor-errors stationary`` applies: the stationary
-    span's bias sigmas, and the datasheet class's priors of the scale factors and triad
-    rotations (not corrected at all)."""
+    """(24,) 1-sigma of the corrections ``--sensor-errors stationary`` applies: the stationary
+    span's bias sigmas, and the datasheet class's priors of the scale factors, triad rotations
+    and symmetric misalignments (not corrected at all)."""
     pr = sensor_prior(drop)
     per = [pr.gyro_scale, pr.accel_scale] + [pr.gyro_misalign_rad, pr.accel_misalign_rad] * 2
     return np.concatenate(
