@@ -125,8 +125,9 @@ def test_foreign_cache_is_bypassed_and_environment_moves_it(tmp_path):
 
 
 def test_off_disables_the_cache(monkeypatch):
-    from pdpas_jax.app import enable_compilation_cache
+    from pdpas_jax.app import _cache, enable_compilation_cache
 
+    monkeypatch.setattr(_cache, "_enabled_dir", None)  # as in a new process (conftest enabled it)
     monkeypatch.setenv("PDPAS_CACHE_DIR", "off")
     assert enable_compilation_cache() is None
 
