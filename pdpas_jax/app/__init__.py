@@ -22,6 +22,7 @@ _NAMES: dict[str, tuple[str, str]] = {
     "request_cpu_devices": ("_campaign", "request_cpu_devices"),
     "write_minimal_outputs": ("_campaign", "write_minimal_outputs"),
     "main": ("_cli", "main"),
+    "console_main": ("_cli", "console_main"),
     "Target": ("_coords", "Target"),
     "add_projected_columns": ("_coords", "add_projected_columns"),
     "resolve_target": ("_coords", "resolve_target"),

@@ -1,5 +1,5 @@
 """``python -m pdpas_jax.app ...``: the ``pdpas`` command."""
 
-from . import main
+from ._cli import console_main
 
-raise SystemExit(main())
+console_main()

@@ -6,6 +6,7 @@ row and exits with status 2; no traceback. Subcommands import their machinery la
 """
 
 import argparse
+import os
 import sys
 import time
 import warnings
@@ -387,5 +388,36 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
 
 
+def console_main() -> None:
+    """The ``pdpas`` console script (and ``python -m pdpas_jax.app``): `main`, then the
+    process ends without the interpreter's teardown.
+
+    After the command returns, CPython would free every object and module of the process
+    (JAX's compiled programs and buffers, pandas, Matplotlib) one by one: measured on a warm
+    ``pdpas process`` of a short drop, 1.2 s from `main`'s return to the end of the process
+    (0.7 s CPU), against 0.24 s without it. Nothing is lost by skipping it: every output is
+    written, closed and moved into place before `main` returns; what the interpreter would
+    still do that matters is done here, in its order (other threads joined, as by
+    ``threading._shutdown``, which first stops the PNG writer's pool; the ``atexit`` handlers;
+    the standard streams flushed). An uncaught error or an ``argparse`` exit goes the usual
+    way (traceback, exit status)."""
+    code = main()
+    import atexit
+    import threading
+
+    shutdown = getattr(threading, "_shutdown", None)
+    run_exitfuncs = getattr(atexit, "_run_exitfuncs", None)
+    if shutdown is None or run_exitfuncs is None:  # another Python: the usual exit
+        sys.exit(code)
+    shutdown()
+    run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe: nothing more can be said there
+            pass
+    os._exit(code if isinstance(code, int) else 1)
+
+
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    console_main()

@@ -1,0 +1,33 @@
+"""The console script's exit (`console_main`): it skips the interpreter's teardown, and must
+still give the command's exit status, the whole of its output and the atexit handlers' work."""
+
+import json
+import os
+import subprocess
+import sys
+
+
+def _pdpas(args, env):
+    return subprocess.run(
+        [sys.executable, "-m", "pdpas_jax.app", *args],
+        env=env, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+
+
+def test_console_exit_keeps_status_output_and_exit_handlers(tmp_path):
+    from pdpas_jax.app._cli import _parser
+
+    env = {**os.environ, "PDPAS_CACHE_DIR": str(tmp_path / "cache")}
+    # no command: the help on stdout, status 0, through a pipe
+    r = _pdpas([], env)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout == _parser().format_help()
+    # a user error after the cache is set up: status 2, the error on stderr, and the compile
+    # statistics an atexit handler writes (benchmarks read them)
+    stats = tmp_path / "stats.json"
+    env["PDPAS_COMPILE_STATS"] = str(stats)
+    r = _pdpas(["process", str(tmp_path / "missing"), "--out", str(tmp_path / "out")], env)
+    assert r.returncode == 2
+    assert "drop folder not found" in r.stderr
+    assert "executables" in json.loads(stats.read_text())
+    assert not (tmp_path / "out").exists()
