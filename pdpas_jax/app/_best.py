@@ -4,6 +4,7 @@ gate-lifting recovery; its noise model and priors from drop.toml's datasheet fig
 
 from __future__ import annotations
 
+from functools import partial
 from typing import NamedTuple
 
 import jax
@@ -28,6 +29,12 @@ from ._flight import gap_growth, gap_process_noise, process_noise_scale, scale_n
 from ._initial import InitialConditions, runin_start, state_record
 from ._outage import MIN_OUTAGE_S, choose_outage_scale, scaled_noise, start_test
 from ._records import FIX_BUCKET, Solution, initial_rpy_deg, pad_imu, trim
+from ._saturation import (
+    clipping,
+    clipping_process_noise,
+    relinearised_increments,
+    stated_ranges,
+)
 from ._sensor_model import noise_spec, sensor_prior
 from ._steps import StepLog
 
@@ -121,6 +128,27 @@ def _run_filter(*args, gate=True, decimation=BEST_DECIMATION):
     return _executables.call(
         "best_filter_and_smooth", _filter_and_smooth_jit, *args, gate=gate, decimation=decimation
     )
+
+
+def _filter_and_smooth_extra(*args, gate=True, decimation=BEST_DECIMATION):
+    """:func:`_filter_and_smooth` with its ``extra`` as the last positional argument (the
+    stored executables take arrays positionally)."""
+    return _filter_and_smooth(*args[:-1], gate=gate, decimation=decimation, extra=args[-1])
+
+
+_filter_and_smooth_extra_jit = jax.jit(
+    _filter_and_smooth_extra, static_argnames=("gate", "decimation")
+)
+
+
+def _run_filter_extra(*args, extra, gate=True, decimation=BEST_DECIMATION):
+    """:func:`_run_filter` with extra process noise (``mr_filter``'s ``process_extra``): the
+    clipped IMU rows of :mod:`._saturation`; its own stored program, compiled only for drops
+    that need it."""
+    return _executables.call(
+        "best_filter_and_smooth_extra", _filter_and_smooth_extra_jit, *args, extra,
+        gate=gate, decimation=decimation,
+    )  # fmt: skip
 
 
 def filter_initial_covariance(ic: InitialConditions, bias_sigma: tuple) -> jax.Array:
@@ -348,18 +376,45 @@ def run_best(
     args, dec = best_args(inp)
     # Flights only for now: a campaign's batched drops (_campaign) run one pass, and a drop
     # must give the same solution alone and in a campaign.
+    adapt = drop.settings.kind == "flight"
     forward, smooth, gate_lifted, noise_info = _passes(
-        log,
-        "best: EKF forward + RTS smoother",
-        _run_filter,
-        args,
-        dec,
-        adapt=drop.settings.kind == "flight",
+        log, "best: EKF forward + RTS smoother", _run_filter, args, dec, adapt=adapt
     )
+    run, clip_info = _run_filter, None
+    extra = clipped_process_noise(drop, inp, forward)
+    if extra is not None:  # clipped IMU rows: again, with what they hide as process noise
+        extra, clip, clip_info = extra
+        run = partial(_run_filter_extra, extra=extra)
+        forward, smooth, gate_lifted, noise_info = _passes(
+            log, "best: EKF + RTS again, clipped IMU rows as process noise", run, args, dec,
+            adapt=adapt,
+        )  # fmt: skip
+        # then about the lost rotation the smoother found, put back on the clipped rows
+        clip_info["put_back_deg"] = []
+        for _ in range(RELINEARISE_PASSES):
+            dth, back = relinearised_increments(
+                clip, np.asarray(args[2].dtheta_b)[: inp.n], np.asarray(forward.nav.q_nb),
+                np.asarray(smooth.nav.q_nb), 2 * dec,
+            )  # fmt: skip
+            clip_info["put_back_deg"].append(back)
+            full = np.array(args[2].dtheta_b)
+            full[: inp.n] = dth
+            inp = inp._replace(imu=args[2]._replace(dtheta_b=jax.device_put(full)))
+            args = (*args[:2], inp.imu, *args[3:])
+            forward, smooth, gate_lifted, noise_info = _passes(
+                log, "best: EKF + RTS again, clipped rows' lost rotation put back", run, args,
+                dec, adapt=adapt,
+            )  # fmt: skip
+            if max(back, default=0.0) < RELINEARISE_DONE_DEG:
+                break
     fix_updates, outage = forward.fix_updates, None
     if drop.settings.kind == "drop":
-        smooth, fix_updates, outage = adapt_outage(log, inp, (smooth, fix_updates), gate_lifted)
+        smooth, fix_updates, outage = adapt_outage(
+            log, inp, (smooth, fix_updates), gate_lifted, run=run
+        )
     sol = best_solution(inp, smooth, fix_updates, gate_lifted, sensor_track=sensor_track)
+    if clip_info is not None:
+        sol.diagnostics["imu_clipping"] = clip_info
     if noise_info is not None:
         sol.diagnostics["gps_noise_scale"] = noise_info
     if outage is not None:
@@ -377,12 +432,40 @@ def best_args(inp: BestInputs) -> tuple[tuple, int]:
     return args, max_decimation(np.asarray(inp.imu.t)[: inp.n], inp.fixes.t, BEST_DECIMATION)
 
 
-def adapt_outage(log: StepLog, inp: BestInputs, first, gate_lifted: bool):
+#: Relinearisations about the clip's lost rotation (``_saturation.relinearised_increments``),
+#: at most; they stop once the rotation put back is below RELINEARISE_DONE_DEG.
+RELINEARISE_PASSES = 5
+RELINEARISE_DONE_DEG = 0.1
+
+
+def clipped_process_noise(drop: Drop, inp: BestInputs, forward):
+    """``(extra, clip, info)``: the filter's process noise over the drop's clipped IMU rows
+    (:mod:`._saturation`; the lost angle resolved in NED through ``forward``'s nominal
+    attitude, a first pass's) and the summary's block; None where no row is clipped."""
+    n = inp.n
+    t = np.asarray(inp.imu.t)[:n]
+    dth, dv = np.asarray(inp.imu.dtheta_b)[:n], np.asarray(inp.imu.dv_b)[:n]
+    clip = clipping(t, dth, dv, *stated_ranges(drop.settings.raw))
+    if not clip.any:
+        return None
+    q = np.asarray(forward.nav.q_nb)[:n]
+    extra = np.zeros((int(inp.imu.t.shape[0]) - 1, int(inp.cov0.shape[0])))
+    extra[: n - 1] = clipping_process_noise(clip, dth, dv, q, extra.shape[1])
+    info = clip.summary(t + drop.epoch)
+    info["source"] = "rows at the full scale: lost angle as process noise, then put back"
+    info["lost_angle_sigma_deg"] = np.rad2deg(np.sqrt(extra[:, 6:9].sum(axis=0))).tolist()
+    info["lost_velocity_sigma_m_s"] = np.sqrt(extra[:, 3:6].sum(axis=0)).tolist()
+    return jax.device_put(extra), clip, info
+
+
+def adapt_outage(log: StepLog, inp: BestInputs, first, gate_lifted: bool, run=None):
     """The outage model adapted to the drop (``_outage``): ``(smooth, fix_updates, info)`` of
     the chosen pass; ``first``, ``(smooth, fix_updates)`` of the datasheet model's pass, where
     the start test passes, and with ``info`` None where there is no outage before the first
     fix. Shared by :func:`run_best` and the campaign (``_campaign``), so that a drop gives the
-    same solution alone and in a campaign."""
+    same solution alone and in a campaign. ``run``: the filter and smoother
+    (:func:`_run_filter` by default; with the clipped rows' process noise, ``run_best``)."""
+    run = _run_filter if run is None else run
     t_fix = np.asarray(inp.fixes.t)
     t_fix = t_fix[np.isfinite(t_fix)]
     if t_fix.size == 0 or t_fix.min() - float(np.asarray(inp.imu.t)[0]) < MIN_OUTAGE_S:
@@ -399,7 +482,7 @@ def adapt_outage(log: StepLog, inp: BestInputs, first, gate_lifted: bool):
     def evaluate(alpha):
         noise, walk = scaled_noise(inp.noise, prior_sensor, alpha)
         forward, smooth = log.run(
-            f"best: EKF + RTS again, outage model x{alpha:.3g}", _run_filter, *args[:4], noise,
+            f"best: EKF + RTS again, outage model x{alpha:.3g}", run, *args[:4], noise,
             *args[5:7], walk, gate=not gate_lifted, decimation=dec,
         )  # fmt: skip
         return (smooth, forward.fix_updates), *test(smooth)
