@@ -188,6 +188,13 @@ def one_drop(scenario: str, preset: str, seed: int, receiver: str = RECEIVER) ->
     row["gate_lifted"] = bool(diag.get("gate_lifted"))
     # the outage model's scale fitted to the drop (1: the datasheet model; nan: not tested)
     row["outage_scale"] = float((diag.get("outage_model") or {}).get("scale", float("nan")))
+    # IMU rows clipped at the sensor's range (gyro + accel, all axes; app/_saturation.py) and
+    # the lost rotation the best method put back (deg, its last relinearisation's first event)
+    clip = diag.get("imu_clipping") or {}
+    row["imu_clipped_rows"] = int(
+        sum(sum(clip.get(k, {}).get("clipped_rows", [0])) for k in ("gyro", "accel"))
+    )
+    row["clip_put_back_deg"] = [sum(b) for b in clip.get("put_back_deg", [])]
     row["best_seconds"] = sum(s["seconds"] for s in log.steps if s["step"].startswith("best:"))
     return row
 

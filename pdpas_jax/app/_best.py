@@ -390,23 +390,10 @@ def run_best(
             adapt=adapt,
         )  # fmt: skip
         # then about the lost rotation the smoother found, put back on the clipped rows
-        clip_info["put_back_deg"] = []
-        for _ in range(RELINEARISE_PASSES):
-            dth, back = relinearised_increments(
-                clip, np.asarray(args[2].dtheta_b)[: inp.n], np.asarray(forward.nav.q_nb),
-                np.asarray(smooth.nav.q_nb), 2 * dec,
-            )  # fmt: skip
-            clip_info["put_back_deg"].append(back)
-            full = np.array(args[2].dtheta_b)
-            full[: inp.n] = dth
-            inp = inp._replace(imu=args[2]._replace(dtheta_b=jax.device_put(full)))
-            args = (*args[:2], inp.imu, *args[3:])
-            forward, smooth, gate_lifted, noise_info = _passes(
-                log, "best: EKF + RTS again, clipped rows' lost rotation put back", run, args,
-                dec, adapt=adapt,
-            )  # fmt: skip
-            if max(back, default=0.0) < RELINEARISE_DONE_DEG:
-                break
+        first = (inp, args, forward, smooth, gate_lifted, noise_info)
+        (inp, args, forward, smooth, gate_lifted, noise_info), clip_info["put_back_deg"] = (
+            put_back_clipped(log, clip, first, run, dec, adapt)
+        )
     fix_updates, outage = forward.fix_updates, None
     if drop.settings.kind == "drop":
         smooth, fix_updates, outage = adapt_outage(
@@ -436,6 +423,41 @@ def best_args(inp: BestInputs) -> tuple[tuple, int]:
 #: at most; they stop once the rotation put back is below RELINEARISE_DONE_DEG.
 RELINEARISE_PASSES = 5
 RELINEARISE_DONE_DEG = 0.1
+
+
+def put_back_clipped(log: StepLog, clip, first: tuple, run, dec: int, adapt: bool):
+    """The filter and smoother relinearised about the clipped rows' lost rotation
+    (:func:`._saturation.relinearised_increments`): ``first`` and the result are ``(inp, args,
+    forward, smooth, gate_lifted, noise_info)``; with the trace of the rotations the smoother
+    still saw lost after each pass (deg per event).
+
+    Gauss-Newton steps on the lost rotation, each a pass on the corrected increments; the
+    pass whose smoother still sees the least rotation lost is kept: a step that leaves more
+    than the one before it diverged (a clip of tens of degrees during a tumble, where the
+    smoother's linearisation is poor), and it stops there."""
+    state, trace, kept = first, [], None
+    for k in range(RELINEARISE_PASSES + 1):
+        inp, args, forward, smooth = state[:4]
+        dth, back = relinearised_increments(
+            clip, np.asarray(args[2].dtheta_b)[: inp.n], np.asarray(forward.nav.q_nb),
+            np.asarray(smooth.nav.q_nb), 2 * dec,
+        )  # fmt: skip
+        trace.append(back)
+        left = float(np.sqrt(np.sum(np.square(back))))
+        if kept is not None and left >= kept[0]:
+            break
+        kept = (left, state)
+        if left < RELINEARISE_DONE_DEG or k == RELINEARISE_PASSES:
+            break
+        full = np.array(args[2].dtheta_b)
+        full[: inp.n] = dth
+        inp = inp._replace(imu=args[2]._replace(dtheta_b=jax.device_put(full)))
+        args = (*args[:2], inp.imu, *args[3:])
+        state = (inp, args) + _passes(
+            log, "best: EKF + RTS again, clipped rows' lost rotation put back", run, args, dec,
+            adapt=adapt,
+        )  # fmt: skip
+    return kept[1], trace
 
 
 def clipped_process_noise(drop: Drop, inp: BestInputs, forward):
