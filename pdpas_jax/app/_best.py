@@ -381,7 +381,7 @@ def run_best(
         log, "best: EKF forward + RTS smoother", _run_filter, args, dec, adapt=adapt
     )
     run, clip_info = _run_filter, None
-    extra = clipped_process_noise(drop, inp, forward)
+    extra = clipped_process_noise(drop, inp, forward, events.impact)
     if extra is not None:  # clipped IMU rows: again, with what they hide as process noise
         extra, clip, clip_info = extra
         run = partial(_run_filter_extra, extra=extra)
@@ -460,14 +460,20 @@ def put_back_clipped(log: StepLog, clip, first: tuple, run, dec: int, adapt: boo
     return kept[1], trace
 
 
-def clipped_process_noise(drop: Drop, inp: BestInputs, forward):
+def clipped_process_noise(drop: Drop, inp: BestInputs, forward, t_impact=None):
     """``(extra, clip, info)``: the filter's process noise over the drop's clipped IMU rows
     (:mod:`._saturation`; the lost angle resolved in NED through ``forward``'s nominal
-    attitude, a first pass's) and the summary's block; None where no row is clipped."""
+    attitude, a first pass's) and the summary's block; None where no row is clipped before
+    ``t_impact`` (the detected impact, s; None: the record's end). The landing shock clips
+    many records, after the trajectory the drop is processed for: those rows are left as
+    they were (no extra passes for them)."""
     n = inp.n
     t = np.asarray(inp.imu.t)[:n]
     dth, dv = np.asarray(inp.imu.dtheta_b)[:n], np.asarray(inp.imu.dv_b)[:n]
     clip = clipping(t, dth, dv, *stated_ranges(drop.settings.raw))
+    if t_impact is not None:
+        before = (t[1:] <= float(t_impact))[:, None]
+        clip = clip._replace(gyro=clip.gyro & before, accel=clip.accel & before)
     if not clip.any:
         return None
     q = np.asarray(forward.nav.q_nb)[:n]
