@@ -1,6 +1,8 @@
 """The best method: a multi-rate error-state EKF with scale-factor and misalignment states
 blending GPS after exit, then the modified Bryson-Frazier fixed-interval smoother, with the
-gate-lifting recovery; its noise model and priors from drop.toml's datasheet figures."""
+gate-lifting recovery; its noise model and priors from drop.toml's datasheet figures. IMU rows
+clipped at the sensor's range before impact add their lost angle as process noise and are
+relinearised about it (``_saturation``; a campaign's batched drops, ``_campaign``, do not yet)."""
 
 from __future__ import annotations
 

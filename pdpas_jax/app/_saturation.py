@@ -28,6 +28,20 @@ in NED through the nominal attitude (the diagonal of ``C_nb diag(s^2) C_nb^T``: 
 ``process_extra`` is diagonal, and dropping the off-diagonal terms only widens it). The
 filter and smoother then carry the start and the descent across the clip each with its own
 information, weighed by it, as over a bridged IMU gap.
+
+Relinearisation (:func:`relinearised_increments`, ``_best.put_back_clipped``). A lost angle of
+tens of degrees is far outside the filter's small-angle linearisation: with the process noise
+alone the start test of personnel seed 3000 still read NIS 4335 and the gate still failed. The
+smoother's attitude jump over the clip is the lost rotation's estimate; put back on the clipped
+rows, the filter and smoother run again about it (Gauss-Newton steps; on seed 3000 10.3, 4.8,
+0.9, 0.08 deg, 16.1 deg in all against the 16.8 deg truth lost), keeping the pass whose
+smoother still sees the least rotation lost.
+
+Limits. Rows clipped after the detected impact are left alone (``_best``: the landing shock
+clips many records after the trajectory of interest). A tumble that loses a large fraction of
+a turn is beyond it: personnel seed 3010 (tactical) clips 39 rows at up to 3500 deg/s and loses
+66 deg; the steps do not converge (40.7 deg, then 5.2, then 12) and the pre-GPS error stays
+near 15 m (38.6 m without any of this).
 """
 
 from __future__ import annotations
