@@ -70,6 +70,12 @@ def test_clipped_rows_found_at_the_range_and_nowhere_else():
     # an unclipped whip (its peak reached once) is no clip, nor is white noise
     t, true, measured, dv = _record(400.0)
     assert not clipping(t, measured, dv).any
+    # one full scale per triad: a slow axis's quantised level hit twice is no range while
+    # another axis reads more
+    slow = measured.copy()
+    slow[:, 2] = np.round(slow[:, 2] / (RANGE * DT / 2000)) * (RANGE * DT / 2000)
+    slow[[100, 300], 2] = np.abs(slow[:, 2]).max()
+    assert not clipping(t, slow, dv).any
     # a stated range reads the same rows even where only one reaches it
     g, a = stated_ranges({"imu": {"gyro_range_deg_s": 450.0, "accel_range_g": 18.0}})
     assert abs(g - RANGE) < 1e-12 and abs(a - 18.0 * 9.80665) < 1e-12

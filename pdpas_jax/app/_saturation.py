@@ -11,12 +11,12 @@ the descent's fixes, the outage model's adaptation ran to its bound, and the smo
 the jump over the whole drop (pre-GPS 18.4 m horizontal, 5.4 deg; with the same drop simulated
 without the range: 1.1 m, 0.5 deg).
 
-Detection (:func:`clipping`). Per axis, the rows whose rate (increment over its interval) sits
-at the full scale: the range stated in ``drop.toml`` (``[imu] gyro_range_deg_s``,
-``accel_range_g``, optional keys), else the record's own largest rate where at least
-:data:`MIN_CLIPPED_ROWS` rows share it to within :data:`CLIP_TOLERANCE` (a clipped signal is
-flat at the range; an unclipped one reaches its maximum once: white noise alone makes two rows
-agree to 1e-5 of the peak improbable).
+Detection (:func:`clipping`). Per triad, the rows whose rate (increment over its interval) on
+any axis sits at the full scale: the range stated in ``drop.toml`` (``[imu]
+gyro_range_deg_s``, ``accel_range_g``, optional keys), else the triad's own largest rate where
+at least :data:`MIN_CLIPPED_ROWS` rows share it to within :data:`CLIP_TOLERANCE` (a clipped
+signal is flat at the range; an unclipped one reaches its maximum once: white noise alone makes
+two rows agree to 1e-5 of the peak improbable), one level for the three axes.
 
 Model (:func:`clipping_process_noise`). A run of ``m`` consecutive clipped rows on one axis
 hides a lost angle (velocity) of one sign whose size the record does not hold; its 1-sigma is
@@ -111,19 +111,26 @@ class Clipping(NamedTuple):
         return out
 
 
-def _clipped_axis(rate: np.ndarray, stated: float | None) -> tuple[np.ndarray, float]:
-    """(N - 1,) bool and the full scale for one axis's |rate| (stated, else read)."""
+def _clipped_triad(rate: np.ndarray, stated: float | None) -> tuple[np.ndarray, np.ndarray]:
+    """(N - 1, 3) bool and the (3,) full scale (nan on an axis without a clipped row) for one
+    triad's |rate| (N - 1, 3): at the stated range, else at the triad's largest rate where at
+    least MIN_CLIPPED_ROWS rows of any axis reach it. One full scale for the three axes (a
+    triad's range is the same on each): a quantised level that a slow axis hits twice (a CDS
+    platform's yaw rate at 4 deg/s, measured on consumer seeds 3000 and 3001) is no range
+    while another axis reads more."""
+    none = np.zeros(rate.shape, bool), np.full(3, np.nan)
     if rate.size == 0:
-        return np.zeros(0, bool), float("nan")
+        return none
     if stated is not None and np.isfinite(stated) and stated > 0:
-        return rate >= stated * (1.0 - CLIP_TOLERANCE), float(stated)
-    top = float(np.max(rate))
-    if not top > 0:
-        return np.zeros(rate.shape, bool), float("nan")
+        top = float(stated)
+    else:
+        top = float(np.max(rate))
+        if not top > 0:
+            return none
     at_top = rate >= top * (1.0 - CLIP_TOLERANCE)
-    if int(at_top.sum()) < MIN_CLIPPED_ROWS:
-        return np.zeros(rate.shape, bool), float("nan")
-    return at_top, top
+    if stated is None and int(at_top.sum()) < MIN_CLIPPED_ROWS:
+        return none
+    return at_top, np.where(at_top.any(axis=0), top, np.nan)
 
 
 def clipping(
@@ -147,8 +154,7 @@ def clipping(
     for incr, stated in ((dtheta_b, gyro_range_rad_s), (dv_b, accel_range_m_s2)):
         x = np.abs(np.asarray(incr, np.float64)[1:])
         rate = np.where(ok[:, None], x / np.where(ok, dt, 1.0)[:, None], 0.0)
-        axes = [_clipped_axis(rate[:, i], stated) for i in range(3)]
-        out.append((np.stack([a[0] for a in axes], axis=1), np.array([a[1] for a in axes])))
+        out.append(_clipped_triad(rate, stated))
     (g, g_rng), (a, a_rng) = out
     return Clipping(g, a, g_rng, a_rng)
 
