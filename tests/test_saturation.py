@@ -65,7 +65,7 @@ def test_clipped_rows_found_at_the_range_and_nowhere_else():
     c = clipping(t, measured, dv)
     assert c.any and c.gyro[:, 1:].sum() == 0 and not c.accel.any()
     clipped = np.abs(true[1:, 0]) > RANGE * DT
-    assert np.array_equal(c.gyro[:, 0], clipped) and clipped.sum() >= 2
+    assert np.array_equal(c.gyro[:, 0], clipped) and clipped.sum() >= 3
     assert abs(c.gyro_range[0] - RANGE) < 1e-9
     # an unclipped whip (its peak reached once) is no clip, nor is white noise
     t, true, measured, dv = _record(400.0)
@@ -74,7 +74,7 @@ def test_clipped_rows_found_at_the_range_and_nowhere_else():
     # another axis reads more
     slow = measured.copy()
     slow[:, 2] = np.round(slow[:, 2] / (RANGE * DT / 2000)) * (RANGE * DT / 2000)
-    slow[[100, 300], 2] = np.abs(slow[:, 2]).max()
+    slow[[100, 300, 500], 2] = np.abs(slow[:, 2]).max()
     assert not clipping(t, slow, dv).any
     # a stated range reads the same rows even where only one reaches it
     g, a = stated_ranges({"imu": {"gyro_range_deg_s": 450.0, "accel_range_g": 18.0}})

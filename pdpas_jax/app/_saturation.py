@@ -15,8 +15,9 @@ Detection (:func:`clipping`). Per triad, the rows whose rate (increment over its
 any axis sits at the full scale: the range stated in ``drop.toml`` (``[imu]
 gyro_range_deg_s``, ``accel_range_g``, optional keys), else the triad's own largest rate where
 at least :data:`MIN_CLIPPED_ROWS` rows share it to within :data:`CLIP_TOLERANCE` (a clipped
-signal is flat at the range; an unclipped one reaches its maximum once: white noise alone makes
-two rows agree to 1e-5 of the peak improbable), one level for the three axes.
+signal is flat at the range; an unclipped one reaches its maximum once: white noise makes rows
+agreeing to 1e-5 of the peak improbable, unless a coarse quantiser rounds them to one level),
+one level for the three axes.
 
 Model (:func:`clipping_process_noise`). A run of ``m`` consecutive clipped rows on one axis
 hides a lost angle (velocity) of one sign whose size the record does not hold; its 1-sigma is
@@ -52,8 +53,11 @@ import numpy as np
 
 from .._estimation.error_dynamics import ATT, VEL
 
-#: Rows at the largest rate (to within CLIP_TOLERANCE) needed to read it as the range.
-MIN_CLIPPED_ROWS = 2
+#: Rows at the largest rate (to within CLIP_TOLERANCE) needed to read it as the range (without
+#: a stated range). Two are not enough: a coarsely quantised sensor rounds two rows at a smooth
+#: peak to one level (guided consumer seed 3002: 57 deg/s twice on a 2000 deg/s gyro); a clip
+#: that short loses little. A stated range (``[imu] gyro_range_deg_s``) needs none.
+MIN_CLIPPED_ROWS = 3
 #: Relative agreement with the full scale that counts as clipped (a quantised clip differs by
 #: an LSB or two, ~1e-7 of a tactical range; white noise at the peak by far more than 1e-5).
 CLIP_TOLERANCE = 1e-5
