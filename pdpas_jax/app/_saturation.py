@@ -42,7 +42,7 @@ Limits. Rows clipped after the detected impact are left alone (``_best``: the la
 clips many records after the trajectory of interest). A tumble that loses a large fraction of
 a turn is beyond it: personnel seed 3010 (tactical) clips 39 rows at up to 3500 deg/s and loses
 66 deg; the steps do not converge (40.7 deg, then 5.2, then 12) and the pre-GPS error stays
-near 15 m (38.6 m without any of this).
+near 15 m (38.6 m without any of this; 1.5 m for the same drop simulated without the range).
 """
 
 from __future__ import annotations
