@@ -12,6 +12,8 @@ from pdpas_jax.app._performance import (
     butter_lowpass_sos,
     filtered_specific_force,
     isa_density,
+    opening_from_record,
+    opening_metrics,
     parachute_performance,
     sosfiltfilt,
     swing_angle_deg,
@@ -54,6 +56,24 @@ def test_opening_filter_equals_scipy(order, fs):
     with pytest.raises(ValueError, match="more than"):
         sosfiltfilt(butter_lowpass_sos(order, 10.0, fs), x[:10])
 
+
+
+@pytest.mark.parametrize("fs, settle_s", [(200.0, 6.0), (100.0, 35.0), (500.0, 2.0)])
+def test_opening_on_its_span_equals_the_whole_record(fs, settle_s):
+    # a long record filtered only around the opening, the span growing until the return to
+    # 1 g (settle_s after the peak: inside the first span, or past it) lies inside
+    t = np.arange(0.0, 150.0, 1.0 / fs)
+    exit_t, peak_t = 30.0, 33.0
+    g = np.where(t < exit_t, 1.0, 0.2) + 3.5 * np.exp(-0.5 * ((t - peak_t) / 0.3) ** 2)
+    g = np.where(t > peak_t, np.maximum(g, 1.0 + 0.5 * (t < peak_t + settle_s)), g)
+    f_b = np.random.default_rng(5).normal(0.0, 0.3 * G0, (t.size, 3))
+    f_b[:, 2] -= g * G0
+    whole = opening_metrics(t, filtered_specific_force(t, f_b), exit_t)
+    span = opening_from_record(t, f_b, exit_t)
+    assert whole["inflated_t"] - peak_t == pytest.approx(settle_s, abs=0.5)
+    assert span.keys() == whole.keys()
+    for k, v in whole.items():
+        assert span[k] == pytest.approx(v, rel=1e-14, abs=1e-14), k
 
 def _hanging(t, roll_deg, pitch_deg, yaw_deg, f_b_up):
     traj = pd.DataFrame({"t": t, "roll_deg": roll_deg, "pitch_deg": pitch_deg, "yaw_deg": yaw_deg})

@@ -182,26 +182,36 @@ def _dcm_from_rpy_deg(rpy_deg: np.ndarray) -> np.ndarray:
     """(N, 3) roll, pitch, yaw (deg) -> (N, 3, 3) ``C_nb = Rz(yaw) Ry(pitch) Rx(roll)``."""
     r, p, y = np.deg2rad(rpy_deg).T
     cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
-    return np.stack(
-        [
-            np.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], -1),
-            np.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], -1),
-            np.stack([-sp, cp * sr, cp * cr], -1),
-        ],
-        -2,
+    out = np.empty((r.shape[0], 3, 3))  # filled in place: no stack of stacks
+    out[:, 0, 0], out[:, 0, 1], out[:, 0, 2] = (
+        cy * cp,
+        cy * sp * sr - sy * cr,
+        cy * sp * cr + sy * sr,
     )
+    out[:, 1, 0], out[:, 1, 1], out[:, 1, 2] = (
+        sy * cp,
+        sy * sp * sr + cy * cr,
+        sy * sp * cr - cy * sr,
+    )
+    out[:, 2, 0], out[:, 2, 1], out[:, 2, 2] = -sp, cp * sr, cp * cr
+    return out
 
 
 def _attitude_angle_deg(rpy_sol: np.ndarray, rpy_ref: np.ndarray) -> np.ndarray:
     """Angle (deg) of the rotation between two attitudes, free of the Euler singularity.
 
     ``atan2(|vee(E - E^T)| / 2, (tr E - 1) / 2)`` with ``E = C_ref^T C_sol``: accurate at small
-    angles, where ``arccos`` of the trace loses half the digits.
+    angles, where ``arccos`` of the trace loses half the digits. The entries of ``E`` it needs
+    are summed column by column over the N samples (the sums of ``einsum``, in its order).
     """
-    E = np.einsum("nji,njk->nik", _dcm_from_rpy_deg(rpy_ref), _dcm_from_rpy_deg(rpy_sol))
-    v = np.stack([E[:, 2, 1] - E[:, 1, 2], E[:, 0, 2] - E[:, 2, 0], E[:, 1, 0] - E[:, 0, 1]], -1)
-    s = 0.5 * np.linalg.norm(v, axis=-1)
-    c = 0.5 * (np.trace(E, axis1=1, axis2=2) - 1.0)
+    R, S = _dcm_from_rpy_deg(rpy_ref), _dcm_from_rpy_deg(rpy_sol)
+
+    def e(i: int, k: int) -> np.ndarray:  # E[:, i, k] = sum_j R[:, j, i] S[:, j, k]
+        return R[:, 0, i] * S[:, 0, k] + R[:, 1, i] * S[:, 1, k] + R[:, 2, i] * S[:, 2, k]
+
+    v0, v1, v2 = e(2, 1) - e(1, 2), e(0, 2) - e(2, 0), e(1, 0) - e(0, 1)
+    s = 0.5 * np.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
+    c = 0.5 * ((e(0, 0) + e(1, 1) + e(2, 2)) - 1.0)
     return np.rad2deg(np.arctan2(s, c))
 
 

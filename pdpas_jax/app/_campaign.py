@@ -340,12 +340,7 @@ def process_campaign(
             elif label in seen:
                 raise DropError(f"two drops in the campaign are named {label!r}")
             seen.add(label)
-            log = StepLog(None)
-            if unit is not None:
-                drop = with_unit_noise(drop, unit)
-            prep = prepare_drop(drop, log, calibration=unit)
-            inp = best_inputs(drop, prep.imu, prep.ic, prep.errors, prep.bias_sigma, prep.events)
-            prepared[label] = (drop, prep, inp, log)
+            prepared[label] = prepare_one(drop, unit)
         except (DropError, ValueError, FileNotFoundError, OSError) as e:
             failures[label] = f"{type(e).__name__}: {e}"
             say(f"  failed: {label}: {e}")
@@ -353,6 +348,54 @@ def process_campaign(
     timings["load and prepare"] = time.perf_counter() - t0
     _step_line(say, f"load and prepare ({len(drops)} drops)", timings["load and prepare"])
 
+    info_rows: list[dict] = []
+    outputs, outage = filter_stage(
+        prepared, batch_size=batch_size, lanes=lanes, devices=devices, say=say,
+        tick_out=tick_out, timings=timings, info_rows=info_rows,
+    )  # fmt: skip
+
+    t3 = time.perf_counter()
+    results: dict[str, ProcessResult] = {}
+    for name, item in prepared.items():
+        try:
+            results[name] = finish_one(item, outputs[name], outage.get(name), methods)
+        except (ValueError, FloatingPointError) as e:
+            failures[name] = f"{type(e).__name__}: {e}"
+    timings["tables and error analysis"] = time.perf_counter() - t3
+    _step_line(
+        say,
+        f"tables and error analysis ({len(results)} drops)",
+        timings["tables and error analysis"],
+    )
+    timings["total"] = time.perf_counter() - t0
+    return CampaignResult(results, failures, timings, info_rows)
+
+
+def prepare_one(drop: Drop, unit=None) -> tuple[Drop, Prepared, BestInputs, StepLog]:
+    """A loaded drop's host steps before the filter: ``(drop, prepared, filter inputs, log)``
+    (the drop with the unit's noise figures where a unit is given)."""
+    log = StepLog(None)
+    if unit is not None:
+        drop = with_unit_noise(drop, unit)
+    prep = prepare_drop(drop, log, calibration=unit)
+    inp = best_inputs(drop, prep.imu, prep.ic, prep.errors, prep.bias_sigma, prep.events)
+    return drop, prep, inp, log
+
+
+def filter_stage(
+    prepared: dict,
+    *,
+    batch_size: int,
+    lanes,
+    devices,
+    say,
+    tick_out,
+    timings: dict,
+    info_rows: list,
+) -> tuple[dict, dict]:
+    """The prepared drops' filter and smoother in batches, the gate recovery and the adapted
+    outage model: ``({name: (smooth, fix_updates, gate lifted)}, {name: outage info})``;
+    ``timings`` and ``info_rows`` are filled in (step seconds, one row per batch)."""
     # Batches: grouped by IMU rate, at most batch_size drops each, in input order.
     groups: dict[int, list[str]] = {}
     for name, (_, prep, _, _) in prepared.items():
@@ -360,7 +403,6 @@ def process_campaign(
         groups.setdefault(int(round(1.0 / dt)), []).append(name)
     batches = [g[i : i + batch_size] for g in groups.values() for i in range(0, len(g), batch_size)]
     outputs: dict[str, tuple] = {}
-    info_rows: list[dict] = []
     t1 = time.perf_counter()
     bar = _Progress(len(prepared), "drops filtered and smoothed", tick_out)
     for names_b in batches:
@@ -402,29 +444,21 @@ def process_campaign(
             outputs[name] = (smooth, updates, lifted)
     timings["outage model adapted"] = time.perf_counter() - t4
     _step_line(say, "outage model adapted", timings["outage model adapted"])
+    return outputs, outage
 
-    t3 = time.perf_counter()
-    results: dict[str, ProcessResult] = {}
-    for name, (drop, prep, inp, log) in prepared.items():
-        smooth, updates, lifted = outputs[name]
-        smooth = jax.tree.map(jnp.asarray, smooth)
-        try:
-            sols = {"best": best_solution(inp, smooth, updates, lifted)}
-            if outage.get(name) is not None:
-                sols["best"].diagnostics["outage_model"] = outage[name]
-            if "fit" in methods:
-                sols["fit"] = run_fit(drop, prep, log)
-            results[name] = finish_drop(drop, prep, sols, log)
-        except (ValueError, FloatingPointError) as e:
-            failures[name] = f"{type(e).__name__}: {e}"
-    timings["tables and error analysis"] = time.perf_counter() - t3
-    _step_line(
-        say,
-        f"tables and error analysis ({len(results)} drops)",
-        timings["tables and error analysis"],
-    )
-    timings["total"] = time.perf_counter() - t0
-    return CampaignResult(results, failures, timings, info_rows)
+
+def finish_one(item: tuple, output: tuple, outage_info, methods: Sequence[str]) -> ProcessResult:
+    """One drop's solution, contract tables and error analysis from its batch outputs
+    (``item``: :func:`prepare_one`'s; ``output``: ``(smooth, fix_updates, gate lifted)``)."""
+    drop, prep, inp, log = item
+    smooth, updates, lifted = output
+    smooth = jax.tree.map(jnp.asarray, smooth)
+    sols = {"best": best_solution(inp, smooth, updates, lifted)}
+    if outage_info is not None:
+        sols["best"].diagnostics["outage_model"] = outage_info
+    if "fit" in methods:
+        sols["fit"] = run_fit(drop, prep, log)
+    return finish_drop(drop, prep, sols, log)
 
 
 # ----------------------------------------------------------------------------- the command
@@ -481,6 +515,18 @@ def output_workers(n_batches: int, n_drops: int) -> int:
     return max(1, min(cores // 2, n_drops))
 
 
+def pipeline_workers(n_drops: int) -> int:
+    """Worker processes running the host steps of a campaign of ``n_drops`` folders
+    (`_pipelined`): ``PDPAS_OUTPUT_WORKERS`` when set (0: none), else one per core from
+    `PIPELINE_MIN_DROPS` drops on; 0: the batches' host steps run in this process and only
+    the outputs are written by workers (`output_workers`)."""
+    env = os.environ.get(WORKERS_ENV)
+    if env is not None and env.strip():
+        n = output_workers(2, n_drops)  # its checks of the variable
+        return n if n_drops >= PIPELINE_MIN_DROPS else 0
+    return max(1, os.cpu_count() or 1) if n_drops >= PIPELINE_MIN_DROPS else 0
+
+
 def _worker_start() -> None:
     jax.config.update("jax_enable_x64", True)  # the figures' GPS geometry is float64
 
@@ -533,6 +579,179 @@ class _OutputWriter:
         while len(self._pending) > keep:
             for f in self._pending.pop(0):
                 self.seconds += f.result()
+
+
+# ----------------------------------------------------------------------------- the pipeline
+
+#: drops from which ``pdpas campaign`` runs its host steps in worker processes (fewer: the
+#: workers' start and first programs would cost more than they save)
+PIPELINE_MIN_DROPS = 8
+
+
+def _pipeline_worker_start() -> None:
+    """A host-step worker: float64, the compilation cache and the stored executables of the
+    fits (as ``pdpas`` itself: a warm worker neither traces nor lowers them), drop warnings
+    not repeated (the summary keeps them)."""
+    import warnings
+
+    from calibration import set_program_runner
+
+    from .._core.errors import DropWarning
+    from ._cache import enable_compilation_cache
+    from ._executables import call as stored_program
+
+    jax.config.update("jax_enable_x64", True)
+    enable_compilation_cache()
+    set_program_runner(stored_program)
+    warnings.simplefilter("ignore", DropWarning)
+
+
+def _prepare_task(folder: str, repair: bool, unit) -> tuple:
+    """A worker's load and host steps of one drop folder (`process_campaign`'s, less the
+    output name, which the main process claims in input order): ``("ok", drop name,
+    folder name, (drop, prepared, inputs, log))``, or ``(stage, label, folder name, reason)``
+    where it failed: ``"load"`` (label the folder), ``"named"`` (label the drop's name)."""
+    label = str(folder)
+    try:
+        check_memory(folder, what="this drop")
+        drop = load_drop(folder, repair=repair)
+        label = drop.name
+        check_target(drop)
+    except (DropError, ValueError, FileNotFoundError, OSError) as e:
+        return ("load" if label == str(folder) else "named"), label, None, _reason(e)
+    base = Path(drop.path).name if drop.path is not None else None
+    try:
+        return "ok", label, base, prepare_one(drop, unit)
+    except (DropError, ValueError, FileNotFoundError, OSError) as e:
+        return "prepare", label, base, _reason(e)
+
+
+def _reason(e: BaseException) -> str:
+    return f"{type(e).__name__}: {e}"
+
+
+def _finish_task(name, item, output, outage_info, methods, staged, final, outputs, crs):
+    """A worker's finish of one drop: tables, error analysis, its outputs written, its rows
+    of ``campaign.csv`` (and ``campaign_fit.csv``): ``(rows, fit rows, None, seconds)``, or
+    ``(None, None, reason, 0)`` where the finish failed (nothing is written)."""
+    try:
+        res = finish_one(item, output, outage_info, methods)
+    except (ValueError, FloatingPointError) as e:
+        return None, None, _reason(e), 0.0
+    seconds = write_drop_outputs(res, staged, final, outputs, crs)
+    one = CampaignResult({name: res}, {}, {})
+    fit = campaign_table(one, "fit") if "fit" in methods else None
+    return campaign_table(one), fit, None, seconds
+
+
+def _pipelined(folders, size, args, names, unit, methods, outputs, crs, outs, out, workers):
+    """`campaign_command`'s batches with the host steps in ``workers`` spawned processes:
+    while batch k filters here, the workers load and prepare batch k+1 and finish and write
+    batch k-1 (tables, error analysis, outputs), so both the filter's devices and the host
+    steps keep the cores busy. The numbers are those of the in-process path (the same
+    functions on the same inputs). Returns ``(tables, fit tables, failures, timings, n ok,
+    worker write seconds)``."""
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    import pandas as pd
+
+    parts = [folders[i : i + size] for i in range(0, len(folders), size)]
+    tables, fit_tables, failures, timings = [], [], {}, {}
+    n_ok, write_s = 0, 0.0
+
+    def add(key, seconds):
+        timings[key] = timings.get(key, 0.0) + seconds
+
+    def submit_prepare(part):
+        _check_batch_memory(part, size)
+        bar = _Progress(len(part), "loaded and prepared", _stderr)
+        futs = []
+        for f in part:
+            fut = pool.submit(_prepare_task, str(f), args.repair, unit)
+            fut.add_done_callback(lambda f: f.exception() is None and bar())
+            futs.append(fut)
+        return futs
+
+    def collect_finish(pending):
+        nonlocal n_ok, write_s
+        names_b, futs, part_failures = pending
+        rows, fit_rows = [], []
+        for name, fut in zip(names_b, futs, strict=True):
+            table, fit, why, seconds = fut.result()
+            write_s += seconds
+            if why is not None:
+                part_failures[name] = why
+                continue
+            rows.append(table)
+            if fit is not None:
+                fit_rows.append(fit)
+            n_ok += 1
+        failed = CampaignResult({}, part_failures, {})
+        table = pd.concat([*rows, campaign_table(failed)], ignore_index=True)
+        table.insert(1, "drop_name", [names.original.get(n, "") for n in table["name"]])
+        tables.append(table)
+        if "fit" in methods:
+            fit_tables.append(pd.concat([*fit_rows, campaign_table(failed, "fit")],
+                                        ignore_index=True))  # fmt: skip
+        failures.update(part_failures)
+
+    pool = ProcessPoolExecutor(
+        workers, mp_context=mp.get_context("spawn"), initializer=_pipeline_worker_start
+    )
+    ok = False
+    try:
+        ahead = submit_prepare(parts[0])
+        finishing = None
+        for k, part in enumerate(parts):
+            if len(parts) > 1:
+                print(f"drops {k * size + 1}-{k * size + len(part)} of {len(folders)}")
+            t0 = time.perf_counter()
+            prepared, part_failures = {}, {}
+            for fut in ahead:
+                stage, label, base, value = fut.result()
+                if stage in ("ok", "prepare"):
+                    label = names.claim(label, base)
+                if stage == "ok":
+                    prepared[label] = value
+                else:
+                    part_failures[label] = value
+                    print(f"  failed: {label}: {value.split(': ', 1)[-1]}")
+            seconds = time.perf_counter() - t0
+            add("load and prepare", seconds)
+            _step_line(print, f"load and prepare ({len(part)} drops), waited", seconds)
+            # the next batch is loaded and prepared by the workers while this one filters
+            ahead = submit_prepare(parts[k + 1]) if k + 1 < len(parts) else []
+            steps: dict[str, float] = {}
+            results, outage = filter_stage(
+                prepared, batch_size=size, lanes=0, devices=None, say=print,
+                tick_out=_stderr, timings=steps, info_rows=[],
+            )  # fmt: skip
+            for key, v in steps.items():
+                add(key, v)
+            bar = _Progress(len(prepared), "drops finished and written", _stderr)
+            futs = []
+            for name, item in prepared.items():
+                fut = pool.submit(
+                    _finish_task, name, item, results.pop(name), outage.get(name), methods,
+                    outs.path(name), out / name, outputs, crs,
+                )  # fmt: skip
+                fut.add_done_callback(lambda f, bar=bar: f.exception() is None and bar())
+                futs.append(fut)
+            names_b = list(prepared)
+            del prepared, results
+            if finishing is not None:  # at most one batch being finished behind this one
+                t1 = time.perf_counter()
+                collect_finish(finishing)
+                add("tables, error analysis and outputs (waited)", time.perf_counter() - t1)
+            finishing = (names_b, futs, part_failures)
+        t1 = time.perf_counter()
+        collect_finish(finishing)
+        add("tables, error analysis and outputs (waited)", time.perf_counter() - t1)
+        ok = True
+    finally:
+        pool.shutdown(wait=ok, cancel_futures=not ok)
+    return tables, fit_tables, failures, timings, n_ok, write_s
 
 
 def _check_batch_memory(part: list[Path], size: int) -> None:
@@ -589,11 +808,17 @@ def campaign_command(args) -> int:
         raise ValueError(f"--outputs must be one of {', '.join(OUTPUTS)}, not {outputs!r}")
     crs = getattr(args, "crs", None)
     n_batches = -(-len(folders) // size) if folders else 0
+    pipeline = pipeline_workers(len(folders))
     with (
         OutputSet(out, "campaign", say=_stderr) as outs,
-        _OutputWriter(output_workers(n_batches, len(folders)), outputs, crs) as writer,
-    ):
-        for i in range(0, len(folders), size):
+        _OutputWriter(0 if pipeline else output_workers(n_batches, len(folders)), outputs,
+                      crs) as writer,
+    ):  # fmt: skip
+        if pipeline:
+            tables, fit_tables, failures, timings, n_ok, writer.seconds = _pipelined(
+                folders, size, args, names, unit, methods, outputs, crs, outs, out, pipeline
+            )
+        for i in range(0, len(folders) if not pipeline else 0, size):
             part = folders[i : i + size]
             if len(folders) > size:
                 print(f"drops {i + 1}-{i + len(part)} of {len(folders)}")
@@ -633,10 +858,10 @@ def campaign_command(args) -> int:
             timings.get("write per-drop outputs", 0.0) + time.perf_counter() - t1
         )
         _step_line(print, "write per-drop outputs", timings["write per-drop outputs"])
-        if writer.workers:
+        if writer.workers or pipeline:
             timings["per-drop outputs in worker processes"] = writer.seconds
-            _step_line(print, f"per-drop outputs, {writer.workers} worker process(es)",
-                       writer.seconds)  # fmt: skip
+            _step_line(print, f"per-drop outputs, {writer.workers or pipeline} worker "
+                       "process(es)", writer.seconds)  # fmt: skip
         table = pd.concat(tables, ignore_index=True)
         spread = spread_table(table)
         summary = CampaignResult({}, failures, timings)

@@ -199,7 +199,7 @@ def sosfiltfilt(sos: np.ndarray, x: np.ndarray) -> np.ndarray:
 
 
 def filtered_specific_force(
-    t: np.ndarray, f_b: np.ndarray, cutoff_hz: float = OPENING_CUTOFF_HZ
+    t: np.ndarray, f_b: np.ndarray, cutoff_hz: float = OPENING_CUTOFF_HZ, fs: float | None = None
 ) -> np.ndarray:
     """``|f_b|`` in g after the zero-phase Butterworth low-pass of the module docstring.
 
@@ -207,11 +207,13 @@ def filtered_specific_force(
         t: (N,) s, sample times (nominally uniform; the rate is ``1 / median(dt)``).
         f_b: (N, 3) m/s^2, specific force, body FRD.
         cutoff_hz: the low-pass cutoff, Hz (at or above the Nyquist frequency: no filtering).
+        fs: the sample rate, Hz (default ``1 / median(dt)`` of ``t``; a span of a record is
+            filtered at its whole record's rate).
 
     Returns:
         (N,) the filtered magnitude, g (``G0`` = 9.80665 m/s^2).
     """
-    fs = 1.0 / float(np.median(np.diff(t)))
+    fs = 1.0 / float(np.median(np.diff(t))) if fs is None else fs
     if cutoff_hz < 0.5 * fs and len(t) > 30:
         f_b = sosfiltfilt(butter_lowpass_sos(4, cutoff_hz, fs), f_b)
     return np.linalg.norm(f_b, axis=1) / G0
@@ -255,6 +257,43 @@ def opening_metrics(
         "inflated_t": inflated,
         "inflation_time_s": None if inflated is None else inflated - float(t[j]),
     }
+
+
+#: s of record filtered on either side of the opening's span (`opening_from_record`): the
+#: low-pass's start-up transient decays with its slowest pole, time constant
+#: ``1 / (2 pi fc sin(pi / 8))`` = 0.042 s at 10 Hz at any sample rate (radius 0.888 a sample
+#: at 200 Hz): over 3 s by e^-72, far below round-off.
+OPENING_PAD_S = 3.0
+
+
+def opening_from_record(
+    t: np.ndarray,
+    f_b: np.ndarray,
+    exit_t: float,
+    cutoff_hz: float = OPENING_CUTOFF_HZ,
+    window_s: float = 20.0,
+) -> dict | None:
+    """:func:`opening_metrics` of the filtered ``|f|`` of the whole record, computed on the
+    span it reads only: ``window_s`` after exit and on to the return to 1 g, with
+    `OPENING_PAD_S` either side (the span grows until that return lies inside it, or is the
+    record). Equal to filtering the whole record to round-off, at a small fraction of the
+    cost on a long record (a 10-minute 200 Hz drop: 120,000 samples filtered for ~20 s)."""
+    fs = 1.0 / float(np.median(np.diff(t)))
+    a = int(np.searchsorted(t, exit_t - OPENING_PAD_S))
+    span_s = window_s + OPENING_PAD_S
+    while cutoff_hz < 0.5 * fs and a > 0:
+        b = int(np.searchsorted(t, exit_t + span_s))
+        if b >= t.size:
+            break  # a span reaching the record's end: the whole record, as before
+        tt = t[a:b]
+        f_g = filtered_specific_force(tt, f_b[a:b], cutoff_hz, fs)
+        op = opening_metrics(tt, f_g, exit_t, window_s)
+        if op is None or (
+            op["inflated_t"] is not None and op["inflated_t"] < tt[-1] - OPENING_PAD_S
+        ):
+            return op
+        span_s *= 2.0
+    return opening_metrics(t, filtered_specific_force(t, f_b, cutoff_hz), exit_t, window_s)
 
 
 def _moving_mean(x: np.ndarray, n: int) -> np.ndarray:
@@ -397,7 +436,6 @@ def parachute_performance(
         plus ``"filter"`` describing the opening filter.
     """
     t_imu, f_b = _imu_specific_force(imu)
-    f_g = filtered_specific_force(t_imu, f_b, cutoff_hz)
     exit_t = events.exit if exit_t is None else exit_t
     impact_t = events.impact if impact_t is None else impact_t
     keys = (
@@ -415,7 +453,7 @@ def parachute_performance(
         "zero phase (forward-backward)"
     )
     out["exit_t"] = exit_t
-    opening = opening_metrics(t_imu, f_g, exit_t) if exit_t is not None else None
+    opening = opening_from_record(t_imu, f_b, exit_t, cutoff_hz) if exit_t is not None else None
     if opening is not None:
         out.update(opening)
     t = traj["t"].to_numpy(dtype=np.float64)
