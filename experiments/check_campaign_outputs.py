@@ -50,7 +50,8 @@ def run(tree: Path, folders: list[str], out: Path, cache: Path, batch: int) -> d
     argv += ["--outputs", "minimal", "--batch-size", str(batch)]
     t0 = time.perf_counter()
     c0 = os.times()
-    proc = subprocess.run(argv, env=env, capture_output=True, text=True)
+    # run from inside the tree: `python -m` puts the working folder first on sys.path
+    proc = subprocess.run(argv, env=env, capture_output=True, text=True, cwd=tree)
     c1 = os.times()
     if proc.returncode != 0:
         raise RuntimeError(f"pdpas campaign from {tree} failed:\n{proc.stdout}\n{proc.stderr}")

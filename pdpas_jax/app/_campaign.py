@@ -20,6 +20,13 @@ almost all of the arithmetic, run for the whole campaign at once:
 3. the drops whose chi-square gate rejected most fixes (the recovery of
    :func:`~pdpas_jax.app._pipeline.run_best`) are run again, as one batch, without the gate.
 
+``pdpas campaign`` of `PIPELINE_MIN_DROPS` folders or more runs the host steps in worker
+processes, one per core (`_pipelined`): while batch k filters in the main process, the workers
+load and prepare batch k+1 and finish batch k-1 (tables, error analysis, its outputs written),
+with the same functions as `process_campaign` (`prepare_one`, `filter_stage`, `finish_one`),
+so the numbers are the same (``experiments/check_campaign_outputs.py`` compares two trees'
+outputs).
+
 A drop whose folder does not load or whose host steps fail is reported in
 ``CampaignResult.failures`` with its one-line reason; the others go on. The numbers are those
 of ``pdpas process``, to rounding (a test checks it).
@@ -626,6 +633,10 @@ def _prepare_task(folder: str, repair: bool, unit) -> tuple:
         return "prepare", label, base, _reason(e)
 
 
+def _worker_ready() -> None:
+    """Nothing: submitted to start a worker process (its imports) ahead of its first task."""
+
+
 def _reason(e: BaseException) -> str:
     return f"{type(e).__name__}: {e}"
 
@@ -663,14 +674,21 @@ def _pipelined(folders, size, args, names, unit, methods, outputs, crs, outs, ou
     def add(key, seconds):
         timings[key] = timings.get(key, 0.0) + seconds
 
-    def submit_prepare(part):
+    def submit_prepare(part, first: bool = False):
         _check_batch_memory(part, size)
         bar = _Progress(len(part), "loaded and prepared", _stderr)
         futs = []
-        for f in part:
+        for k, f in enumerate(part):
             fut = pool.submit(_prepare_task, str(f), args.repair, unit)
             fut.add_done_callback(lambda f: f.exception() is None and bar())
             futs.append(fut)
+            if first and k == 0 and len(part) > 1:
+                # The campaign's first drop alone: where the cache is empty it compiles the
+                # host steps' programs once (into the cache) instead of once per worker at
+                # the same time; the other workers start (imports) meanwhile.
+                for _ in range(workers - 1):
+                    pool.submit(_worker_ready)
+                fut.result()
         return futs
 
     def collect_finish(pending):
@@ -701,7 +719,7 @@ def _pipelined(folders, size, args, names, unit, methods, outputs, crs, outs, ou
     )
     ok = False
     try:
-        ahead = submit_prepare(parts[0])
+        ahead = submit_prepare(parts[0], first=True)
         finishing = None
         for k, part in enumerate(parts):
             if len(parts) > 1:
@@ -750,7 +768,9 @@ def _pipelined(folders, size, args, names, unit, methods, outputs, crs, outs, ou
         add("tables, error analysis and outputs (waited)", time.perf_counter() - t1)
         ok = True
     finally:
-        pool.shutdown(wait=ok, cancel_futures=not ok)
+        # on an error or Ctrl-C: the queued tasks cancelled, the running ones (a drop each)
+        # waited for, so that nothing writes into the staging folder once it is removed
+        pool.shutdown(wait=True, cancel_futures=not ok)
     return tables, fit_tables, failures, timings, n_ok, write_s
 
 
