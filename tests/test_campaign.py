@@ -261,3 +261,17 @@ def test_bad_output_workers_variable_is_a_clear_error(monkeypatch, tmp_path, cap
     err = capsys.readouterr().err
     assert "PDPAS_OUTPUT_WORKERS" in err and "'two'" in err and "Traceback" not in err
     assert not (tmp_path / "o").exists()
+
+
+def test_pipeline_workers_from_the_drop_count_and_the_variable(monkeypatch):
+    """``pdpas campaign`` runs its host steps in workers (one per core) from
+    ``PIPELINE_MIN_DROPS`` drops on; ``PDPAS_OUTPUT_WORKERS`` sets their number (0: none)."""
+    from pdpas_jax.app._campaign import PIPELINE_MIN_DROPS, WORKERS_ENV, pipeline_workers
+
+    monkeypatch.delenv(WORKERS_ENV, raising=False)
+    assert pipeline_workers(PIPELINE_MIN_DROPS - 1) == 0
+    assert pipeline_workers(PIPELINE_MIN_DROPS) == max(1, os.cpu_count() or 1)
+    monkeypatch.setenv(WORKERS_ENV, "0")
+    assert pipeline_workers(100) == 0
+    monkeypatch.setenv(WORKERS_ENV, "3")
+    assert pipeline_workers(100) == 3 and pipeline_workers(PIPELINE_MIN_DROPS - 1) == 0

@@ -810,7 +810,10 @@ def campaign_command(args) -> int:
     ``--outputs full`` (default) writes each drop's outputs of ``pdpas process``;
     ``--outputs minimal`` the contract's files only (`write_minimal_outputs`). A batch's
     outputs are written by worker processes while the next batch computes
-    (`output_workers`)."""
+    (`output_workers`); from `PIPELINE_MIN_DROPS` folders on, the workers (one per core,
+    `pipeline_workers`) also load and prepare the next batch and finish the last one
+    (`_pipelined`): three batches are then in flight, the host data of each (~60 MB a
+    10-minute drop) in this process."""
     import pandas as pd
 
     out = Path(args.out)
