@@ -659,14 +659,17 @@ def _pipelined(folders, size, args, names, unit, methods, outputs, crs, outs, ou
     """`campaign_command`'s batches with the host steps in ``workers`` spawned processes:
     while batch k filters here, the workers load and prepare batch k+1 and finish and write
     batch k-1 (tables, error analysis, outputs), so both the filter's devices and the host
-    steps keep the cores busy. The numbers are those of the in-process path (the same
-    functions on the same inputs). Returns ``(tables, fit tables, failures, timings, n ok,
-    worker write seconds)``."""
+    steps keep the cores busy. The batches are half ``size`` (rounded up): three are in
+    flight, so memory stays that of 1.5 ``--batch-size`` batches (the in-process path holds
+    two; 100 ten-minute drops at whole batches of 16 peaked at 9.05 GB). The numbers are those
+    of the in-process path (the same functions on the same inputs). Returns ``(tables, fit
+    tables, failures, timings, n ok, worker write seconds)``."""
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
 
     import pandas as pd
 
+    option, size = size, max(1, -(-size // 2))  # --batch-size, the pipeline's batches
     parts = [folders[i : i + size] for i in range(0, len(folders), size)]
     tables, fit_tables, failures, timings = [], [], {}, {}
     n_ok, write_s = 0, 0.0
@@ -675,7 +678,7 @@ def _pipelined(folders, size, args, names, unit, methods, outputs, crs, outs, ou
         timings[key] = timings.get(key, 0.0) + seconds
 
     def submit_prepare(part, first: bool = False):
-        _check_batch_memory(part, size)
+        _check_batch_memory(part, option)
         bar = _Progress(len(part), "loaded and prepared", _stderr)
         futs = []
         for k, f in enumerate(part):
@@ -812,8 +815,8 @@ def campaign_command(args) -> int:
     outputs are written by worker processes while the next batch computes
     (`output_workers`); from `PIPELINE_MIN_DROPS` folders on, the workers (one per core,
     `pipeline_workers`) also load and prepare the next batch and finish the last one
-    (`_pipelined`): three batches are then in flight, the host data of each (~60 MB a
-    10-minute drop) in this process."""
+    (`_pipelined`, in batches of half ``--batch-size``: three are then in flight, the host
+    data of each, ~60 MB a 10-minute drop, in this process)."""
     import pandas as pd
 
     out = Path(args.out)
