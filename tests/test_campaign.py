@@ -33,6 +33,20 @@ def _shifted_gps(drop, dlat_deg: float):
     return dataclasses.replace(drop, gps=gps, settings=settings)
 
 
+def _clipped_gyro(drop):
+    """The drop with its exit tumble's largest roll rate clipped: the three rows about the peak
+    read the record's largest rate (a gyro range just below the motion), as a saturated
+    sensor reports it (``_saturation``)."""
+    imu = drop.imu.copy()
+    x, t = imu["dthx"].to_numpy(), imu["t"].to_numpy()
+    fm = drop.settings.first_motion
+    k = int(np.argmax(np.where((t > fm) & (t < fm + 20.0), np.abs(x), 0.0)))
+    top = np.abs(imu[["dthx", "dthy", "dthz"]].to_numpy()).max()
+    imu.loc[imu.index[k - 1 : k + 2], "dthx"] = np.sign(x[k]) * top
+    settings = dataclasses.replace(drop.settings, name=drop.settings.name + "-clipped")
+    return dataclasses.replace(drop, imu=imu, settings=settings)
+
+
 @pytest.fixture(scope="module")
 def drops():
     a = simulate_drop("cds", "tactical", seed=11, duration="short").drop
@@ -41,14 +55,22 @@ def drops():
 
 
 @pytest.fixture(scope="module")
-def campaign(drops, tmp_path_factory):
-    missing = tmp_path_factory.mktemp("c") / "no-such-drop"
-    return process_campaign([drops[0], missing, drops[1], drops[2]], progress=None)
+def clipped(drops):
+    return _clipped_gyro(drops[1])
 
 
 @pytest.fixture(scope="module")
-def singles(drops):
-    return {d.settings.name: process_drop(d, ("best",), log=StepLog(None)) for d in drops}
+def campaign(drops, clipped, tmp_path_factory):
+    missing = tmp_path_factory.mktemp("c") / "no-such-drop"
+    return process_campaign([drops[0], missing, drops[1], drops[2], clipped], progress=None)
+
+
+@pytest.fixture(scope="module")
+def singles(drops, clipped):
+    return {
+        d.settings.name: process_drop(d, ("best",), log=StepLog(None))
+        for d in [*drops, clipped]
+    }
 
 
 def _max_diff(a, b) -> float:
@@ -69,10 +91,12 @@ def test_campaign_equals_process_drop(campaign, singles):
         d1 = one.summary["methods"]["best"]["diagnostics"]
         d2 = got.summary["methods"]["best"]["diagnostics"]
         assert d1 == d2, name
+        # the clipped drop took the clipped rows' path in both (run on its own in the campaign)
+        assert ("imu_clipping" in d1) == name.endswith("-clipped"), name
 
 
 def test_missing_folder_is_reported_and_the_others_go_on(campaign):
-    assert len(campaign.results) == 3
+    assert len(campaign.results) == 4
     [(label, why)] = campaign.failures.items()
     assert label.endswith("no-such-drop")
     assert "drop folder not found" in why
@@ -82,6 +106,7 @@ def test_gate_recovery_runs_in_the_batch(campaign, drops):
     lifted = {
         n: r.summary["methods"]["best"]["diagnostics"]["gate_lifted"]
         for n, r in campaign.results.items()
+        if not n.endswith("-clipped")
     }
     assert lifted == {
         drops[0].settings.name: False,

@@ -2,7 +2,7 @@
 blending GPS after exit, then the modified Bryson-Frazier fixed-interval smoother, with the
 gate-lifting recovery; its noise model and priors from drop.toml's datasheet figures. IMU rows
 clipped at the sensor's range before impact add their lost angle as process noise and are
-relinearised about it (``_saturation``; a campaign's batched drops, ``_campaign``, do not yet)."""
+relinearised about it (``_saturation``; a campaign runs such a drop on its own, as here)."""
 
 from __future__ import annotations
 
@@ -462,13 +462,10 @@ def put_back_clipped(log: StepLog, clip, first: tuple, run, dec: int, adapt: boo
     return kept[1], trace
 
 
-def clipped_process_noise(drop: Drop, inp: BestInputs, forward, t_impact=None):
-    """``(extra, clip, info)``: the filter's process noise over the drop's clipped IMU rows
-    (:mod:`._saturation`; the lost angle resolved in NED through ``forward``'s nominal
-    attitude, a first pass's) and the summary's block; None where no row is clipped before
-    ``t_impact`` (the detected impact, s; None: the record's end). The landing shock clips
-    many records, after the trajectory the drop is processed for: those rows are left as
-    they were (no extra passes for them)."""
+def clipped_rows(drop: Drop, inp: BestInputs, t_impact=None):
+    """The drop's IMU rows clipped at the sensor's range before ``t_impact`` (the detected
+    impact, s; None: the record's end) as a :class:`._saturation.Clipping`, or None where
+    there is none (host arrays only: a campaign asks it of every drop)."""
     n = inp.n
     t = np.asarray(inp.imu.t)[:n]
     dth, dv = np.asarray(inp.imu.dtheta_b)[:n], np.asarray(inp.imu.dv_b)[:n]
@@ -476,8 +473,22 @@ def clipped_process_noise(drop: Drop, inp: BestInputs, forward, t_impact=None):
     if t_impact is not None:
         before = (t[1:] <= float(t_impact))[:, None]
         clip = clip._replace(gyro=clip.gyro & before, accel=clip.accel & before)
-    if not clip.any:
+    return clip if clip.any else None
+
+
+def clipped_process_noise(drop: Drop, inp: BestInputs, forward, t_impact=None):
+    """``(extra, clip, info)``: the filter's process noise over the drop's clipped IMU rows
+    (:mod:`._saturation`; the lost angle resolved in NED through ``forward``'s nominal
+    attitude, a first pass's) and the summary's block; None where no row is clipped before
+    ``t_impact`` (the detected impact, s; None: the record's end). The landing shock clips
+    many records, after the trajectory the drop is processed for: those rows are left as
+    they were (no extra passes for them)."""
+    clip = clipped_rows(drop, inp, t_impact)
+    if clip is None:
         return None
+    n = inp.n
+    t = np.asarray(inp.imu.t)[:n]
+    dth, dv = np.asarray(inp.imu.dtheta_b)[:n], np.asarray(inp.imu.dv_b)[:n]
     q = np.asarray(forward.nav.q_nb)[:n]
     extra = np.zeros((int(inp.imu.t.shape[0]) - 1, int(inp.cov0.shape[0])))
     extra[: n - 1] = clipping_process_noise(clip, dth, dv, q, extra.shape[1])

@@ -63,7 +63,9 @@ from ._best import (
     adapt_outage,
     best_inputs,
     best_solution,
+    clipped_rows,
     gate_failed,
+    run_best,
 )
 from ._campaign_report import campaign_table, spread_table, write_campaign_report
 from ._fit import run_fit
@@ -73,7 +75,7 @@ from ._pipeline import ProcessResult, finish_drop, write_outputs
 from ._prepare import Prepared, prepare_drop
 from ._progress import Progress
 from ._range import check_target, write_range_outputs
-from ._records import FIX_BUCKET, SHAPE_BUCKET, CampaignResult, pad_imu
+from ._records import FIX_BUCKET, SHAPE_BUCKET, CampaignResult, Solution, pad_imu
 from ._steps import StepLog
 from ._unit import as_unit, with_unit_noise
 
@@ -440,12 +442,27 @@ def filter_stage(
         timings["filter + smoother without the gate"] = time.perf_counter() - t2
         say(f"  gate lifted for {len(retry)} drop(s): {', '.join(retry)}")
 
+    # A drop with IMU rows clipped at the sensor's range (_saturation) is run on its own, as
+    # `pdpas process` runs it (run_best: the clipped rows' process noise, the relinearisation
+    # about their lost rotation and the adapted outage model); its output is that Solution.
+    t3 = time.perf_counter()
+    clipped = [n for n, (d, p, inp, _) in prepared.items() if clipped_rows(d, inp, p.events.impact)]
+    for name in clipped:
+        drop, prep, _, log = prepared[name]
+        outputs[name] = run_best(
+            drop, prep.imu, prep.ic, prep.errors, prep.bias_sigma, prep.events, log
+        )
+    if clipped:
+        timings["clipped drops on their own"] = time.perf_counter() - t3
+        _step_line(say, f"{len(clipped)} drop(s) with clipped IMU rows on their own",
+                   timings["clipped drops on their own"])  # fmt: skip
+
     # The outage model adapted to each drop (_best.adapt_outage): a drop whose start test fails
     # is run again on its own, as `pdpas process` runs it.
     t4 = time.perf_counter()
     outage = {}
     for name, (drop, _, inp, log) in prepared.items():
-        if drop.settings.kind == "drop":
+        if drop.settings.kind == "drop" and name not in clipped:
             smooth, updates, lifted = outputs[name]
             smooth, updates, outage[name] = adapt_outage(log, inp, (smooth, updates), lifted)
             outputs[name] = (smooth, updates, lifted)
@@ -456,13 +473,17 @@ def filter_stage(
 
 def finish_one(item: tuple, output: tuple, outage_info, methods: Sequence[str]) -> ProcessResult:
     """One drop's solution, contract tables and error analysis from its batch outputs
-    (``item``: :func:`prepare_one`'s; ``output``: ``(smooth, fix_updates, gate lifted)``)."""
+    (``item``: :func:`prepare_one`'s; ``output``: ``(smooth, fix_updates, gate lifted)``, or
+    the drop's `Solution` where :func:`filter_stage` ran it on its own)."""
     drop, prep, inp, log = item
-    smooth, updates, lifted = output
-    smooth = jax.tree.map(jnp.asarray, smooth)
-    sols = {"best": best_solution(inp, smooth, updates, lifted)}
-    if outage_info is not None:
-        sols["best"].diagnostics["outage_model"] = outage_info
+    if isinstance(output, Solution):  # run on its own (clipped IMU rows, `filter_stage`)
+        sols = {"best": output}
+    else:
+        smooth, updates, lifted = output
+        smooth = jax.tree.map(jnp.asarray, smooth)
+        sols = {"best": best_solution(inp, smooth, updates, lifted)}
+        if outage_info is not None:
+            sols["best"].diagnostics["outage_model"] = outage_info
     if "fit" in methods:
         sols["fit"] = run_fit(drop, prep, log)
     return finish_drop(drop, prep, sols, log)
