@@ -488,3 +488,16 @@ def test_imu_gaps_allowed_only_when_asked(tmp_path):
     back = load_drop(out, allow_gaps=True)
     assert len(back.imu) == len(imu) and back.warnings == ()
     assert np.diff(back.imu["t"].to_numpy()).max() == pytest.approx(2.01, abs=1e-9)
+
+
+def test_stated_imu_ranges_are_checked_at_load(tmp_path):
+    out = write_drop(tmp_path / "d", make_drop())
+    p = out / "drop.toml"
+    text = p.read_text()
+    p.write_text(text.replace("[imu]\n", "[imu]\ngyro_range_deg_s = 450.0\n", 1))
+    assert load_drop(out).settings.raw["imu"]["gyro_range_deg_s"] == 450.0
+    for bad in ("-5.0", "0", '"450"'):
+        p.write_text(text.replace("[imu]\n", f"[imu]\naccel_range_g = {bad}\n", 1))
+        with pytest.raises(DropError, match="accel_range_g") as e:
+            load_drop(out)
+        assert "drop.toml" in str(e.value)

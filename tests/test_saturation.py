@@ -2,7 +2,9 @@
 as process noise, and the lost rotation put back from a smoothed attitude (issue 13)."""
 
 import numpy as np
+import pytest
 
+from pdpas_jax._core.errors import DropError
 from pdpas_jax.app._saturation import (
     clipping,
     clipping_process_noise,
@@ -79,6 +81,10 @@ def test_clipped_rows_found_at_the_range_and_nowhere_else():
     # a stated range reads the same rows even where only one reaches it
     g, a = stated_ranges({"imu": {"gyro_range_deg_s": 450.0, "accel_range_g": 18.0}})
     assert abs(g - RANGE) < 1e-12 and abs(a - 18.0 * 9.80665) < 1e-12
+    assert stated_ranges({"imu": {"gyro_range_deg_s": 450}}) == (RANGE, None)
+    for bad in ("450", -1.0, 0, float("nan"), True):
+        with pytest.raises(DropError, match=r"\[imu\] gyro_range_deg_s must be a positive"):
+            stated_ranges({"imu": {"gyro_range_deg_s": bad}})
     t, true, measured, dv = _record(1430.0)
     assert np.array_equal(clipping(t, measured, dv, g, a).gyro, c.gyro)
 

@@ -206,6 +206,11 @@ def parse_settings(raw: dict) -> DropSettings:
         priors[key] = _value(imu, "imu", key, "float")
         if priors[key] is not None and priors[key] < 0.0:
             raise _toml_error(f"must be >= 0 (got {priors[key]!r})", f"imu.{key}")
+    # optional full-scale ranges (beyond the contract; app/_saturation.py reads them)
+    for key in ("gyro_range_deg_s", "accel_range_g"):
+        value = _value(imu, "imu", key, "float")
+        if value is not None and not (math.isfinite(value) and value > 0.0):
+            raise _toml_error(f"must be a positive number (got {value!r})", f"imu.{key}")
 
     gps = _table(raw, "gps", required=True)
     gps_file = _value(gps, "gps", "file", "file", required=True)

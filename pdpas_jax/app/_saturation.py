@@ -51,6 +51,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .._core.errors import DropError
 from .._estimation.error_dynamics import ATT, VEL
 
 #: Rows at the largest rate (to within CLIP_TOLERANCE) needed to read it as the range (without
@@ -165,12 +166,22 @@ def clipping(
 
 def stated_ranges(raw: dict | None) -> tuple[float | None, float | None]:
     """``drop.toml``'s optional ``[imu] gyro_range_deg_s`` and ``accel_range_g`` in rad/s and
-    m/s^2 (None where absent)."""
+    m/s^2 (None where absent).
+
+    Raises:
+        DropError: a stated range that is not a positive finite number (named with its key)."""
     imu = (raw or {}).get("imu", {}) or {}
-    g, a = imu.get("gyro_range_deg_s"), imu.get("accel_range_g")
-    g = np.deg2rad(float(g)) if isinstance(g, (int, float)) and g > 0 else None
-    a = float(a) * STANDARD_GRAVITY if isinstance(a, (int, float)) and a > 0 else None
-    return g, a
+    out = []
+    for key, unit in (("gyro_range_deg_s", np.deg2rad(1.0)), ("accel_range_g", STANDARD_GRAVITY)):
+        value = imu.get(key)
+        if value is None:
+            out.append(None)
+            continue
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+        if not ok or not np.isfinite(value) or value <= 0:
+            raise DropError(f"drop.toml: [imu] {key} must be a positive number, got {value!r}")
+        out.append(float(value) * unit)
+    return out[0], out[1]
 
 
 def _run_variance(mask: np.ndarray, increment: np.ndarray) -> np.ndarray:
