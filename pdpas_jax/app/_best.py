@@ -658,8 +658,8 @@ def run_best_flight(drop, imu, ic, errors, bias_sigma, events, log, gaps) -> Sol
     bridged = [g for g in gaps if not g.small and t[0] < g.t_end and g.t_start < t[-1]]
     if not bridged:
         return run_best(drop, imu, ic, errors, bias_sigma, events, log)
-    # the bridged spans' process noise is an array argument: the plain jitted call (the
-    # stored executables take static keywords only)
+    # the bridged spans' process noise: the filter's stored program with extra process noise
+    # (as for clipped IMU rows, `_run_filter_extra`)
     inp = best_inputs(drop, imu, ic, errors, bias_sigma, events)
     extra = gap_process_noise(np.asarray(inp.imu.t), bridged, int(inp.cov0.shape[0]))
     args = (inp.initial, inp.cov0, inp.imu, inp.fixes, inp.noise, inp.lever, inp.errors)
@@ -667,7 +667,7 @@ def run_best_flight(drop, imu, ic, errors, bias_sigma, events, log, gaps) -> Sol
     forward, smooth, gate_lifted, noise_info = _passes(
         log,
         "best: EKF forward + RTS smoother (across bridged IMU gaps)",
-        _filter_and_smooth_jit,
+        _run_filter_extra,
         args,
         dec,
         adapt=True,

@@ -405,15 +405,22 @@ def filter_stage(
     """The prepared drops' filter and smoother in batches, the gate recovery and the adapted
     outage model: ``({name: (smooth, fix_updates, gate lifted)}, {name: outage info})``;
     ``timings`` and ``info_rows`` are filled in (step seconds, one row per batch)."""
+    # A drop with IMU rows clipped at the sensor's range (_saturation) is run on its own, as
+    # `pdpas process` runs it (run_best: the clipped rows' process noise, the relinearisation
+    # about their lost rotation and the adapted outage model), not in a batch; its output is
+    # that Solution.
+    clipped = [n for n, (d, p, inp, _) in prepared.items() if clipped_rows(d, inp, p.events.impact)]
     # Batches: grouped by IMU rate, at most batch_size drops each, in input order.
     groups: dict[int, list[str]] = {}
     for name, (_, prep, _, _) in prepared.items():
+        if name in clipped:
+            continue
         dt = float(np.median(np.diff(np.asarray(prep.imu.t))))
         groups.setdefault(int(round(1.0 / dt)), []).append(name)
     batches = [g[i : i + batch_size] for g in groups.values() for i in range(0, len(g), batch_size)]
     outputs: dict[str, tuple] = {}
     t1 = time.perf_counter()
-    bar = _Progress(len(prepared), "drops filtered and smoothed", tick_out)
+    bar = _Progress(len(prepared) - len(clipped), "drops filtered and smoothed", tick_out)
     for names_b in batches:
         inputs = [prepared[n][2] for n in names_b]
         smooth, updates, info = run_batch(inputs, lanes=lanes, devices=devices, done=bar.ticks())
@@ -442,11 +449,7 @@ def filter_stage(
         timings["filter + smoother without the gate"] = time.perf_counter() - t2
         say(f"  gate lifted for {len(retry)} drop(s): {', '.join(retry)}")
 
-    # A drop with IMU rows clipped at the sensor's range (_saturation) is run on its own, as
-    # `pdpas process` runs it (run_best: the clipped rows' process noise, the relinearisation
-    # about their lost rotation and the adapted outage model); its output is that Solution.
     t3 = time.perf_counter()
-    clipped = [n for n, (d, p, inp, _) in prepared.items() if clipped_rows(d, inp, p.events.impact)]
     for name in clipped:
         drop, prep, _, log = prepared[name]
         outputs[name] = run_best(
@@ -899,12 +902,13 @@ def campaign_command(args) -> int:
                 timings[k] = timings.get(k, 0.0) + v
             n_ok += len(result.results)
             del result
-        t1 = time.perf_counter()
-        writer.wait(keep=0)
-        timings["write per-drop outputs"] = (
-            timings.get("write per-drop outputs", 0.0) + time.perf_counter() - t1
-        )
-        _step_line(print, "write per-drop outputs", timings["write per-drop outputs"])
+        if not pipeline:  # pipelined: the workers wrote them (the line below)
+            t1 = time.perf_counter()
+            writer.wait(keep=0)
+            timings["write per-drop outputs"] = (
+                timings.get("write per-drop outputs", 0.0) + time.perf_counter() - t1
+            )
+            _step_line(print, "write per-drop outputs", timings["write per-drop outputs"])
         if writer.workers or pipeline:
             timings["per-drop outputs in worker processes"] = writer.seconds
             _step_line(print, f"per-drop outputs, {writer.workers or pipeline} worker "

@@ -53,6 +53,7 @@ import numpy as np
 
 from .._core.errors import DropError
 from .._estimation.error_dynamics import ATT, VEL
+from .._sim._trajectory import q_to_dcm as _dcm  # C_nb of q_nb on the host (no eager JAX)
 
 #: Rows at the largest rate (to within CLIP_TOLERANCE) needed to read it as the range (without
 #: a stated range). Two are not enough: a coarsely quantised sensor rounds two rows at a smooth
@@ -63,17 +64,6 @@ MIN_CLIPPED_ROWS = 3
 #: an LSB or two, ~1e-7 of a tactical range; white noise at the peak by far more than 1e-5).
 CLIP_TOLERANCE = 1e-5
 STANDARD_GRAVITY = 9.80665
-
-
-def _dcm(q: np.ndarray) -> np.ndarray:
-    """(..., 3, 3) ``C = I + 2 w [u x] + 2 [u x]^2`` of unit quaternions (..., 4), scalar first
-    (``_core.rotation.dcm_from_quat`` on the host: no eager JAX program per call)."""
-    q = np.asarray(q, np.float64)
-    w, u = q[..., 0], q[..., 1:]
-    K = np.zeros(q.shape[:-1] + (3, 3))
-    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -u[..., 2], u[..., 1], -u[..., 0]
-    K[..., 1, 0], K[..., 2, 0], K[..., 2, 1] = u[..., 2], -u[..., 1], u[..., 0]
-    return np.eye(3) + 2.0 * w[..., None, None] * K + 2.0 * K @ K
 
 
 def _rotvec(C: np.ndarray) -> np.ndarray:
