@@ -146,7 +146,10 @@ def _quat(roll, pitch, yaw):
     ]
 
 
-def synthetic_folder(root, *, integral=True, shuffle=False, rate_step=False, reference=True):
+def synthetic_folder(
+    root, *, integral=True, shuffle=False, rate_step=False, reference=True, gps_layout="old",
+    gps_topic="vehicle_gps_position",
+):  # fmt: skip
     root.mkdir()
     n = 2000
     dt_us = np.full(n, 4000)
@@ -186,7 +189,14 @@ def synthetic_folder(root, *, integral=True, shuffle=False, rate_step=False, ref
             "vel_ned_valid": 1,
         }
     )
-    gps.to_csv(root / "log_1_vehicle_gps_position_0.csv", index=False)
+    if gps_layout == "new":  # PX4 >= 1.14: float64 degrees and metres, other names
+        gps = gps.assign(
+            latitude_deg=gps["lat"] * 1e-7,
+            longitude_deg=gps["lon"] * 1e-7,
+            altitude_msl_m=gps["alt"] * 1e-3,
+            altitude_ellipsoid_m=gps["alt_ellipsoid"] * 1e-3,
+        ).drop(columns=["lat", "lon", "alt", "alt_ellipsoid"])
+    gps.to_csv(root / f"log_1_{gps_topic}_0.csv", index=False)
     if reference:
         ta = ts[::10]
         q = np.array(
@@ -235,6 +245,34 @@ def test_synthetic_reference_from_local_position_and_attitude(tmp_path):
     assert np.abs(np.diff(np.unwrap(np.radians(yaw)))).max() < math.radians(1.0)
     assert any("3 rows without a 3-D fix" in w for w in found)
     assert drop.settings.origin.lat_deg == pytest.approx((473977420 + 3) * 1e-7)
+
+
+@pytest.mark.parametrize("topic", ["vehicle_gps_position", "sensor_gps"])
+def test_px4_1_14_gps_layout_gives_the_same_fixes(tmp_path, topic):
+    """PX4 1.14 renamed the GPS message's position fields and changed their units
+    (latitude_deg / longitude_deg in deg, altitude_*_m in m); a log of it, or one with only the
+    receiver's sensor_gps, imports to the same fixes as the old layout."""
+    old, _ = import_px4(synthetic_folder(tmp_path / "old", reference=False))
+    new, found = import_px4(
+        synthetic_folder(tmp_path / "new", reference=False, gps_layout="new", gps_topic=topic)
+    )
+    cols = ["t", "lat_deg", "lon_deg", "h_m", "vn", "ve", "vd", "pos_sigma_m", "vel_sigma_m_s"]
+    np.testing.assert_allclose(new.gps[cols].to_numpy(), old.gps[cols].to_numpy(), rtol=0,
+                               atol=1e-9)  # fmt: skip
+    assert new.gps["h_m"].iloc[0] == pytest.approx(535.0)  # ellipsoidal, not MSL (488 m)
+    notes = new.settings.raw["source"]["notes"]
+    assert "gps_layout: deg, m (PX4 >= 1.14)" in notes
+    assert "geoid_height_m: 47.0" in notes
+    assert any("sensor_gps messages" in w for w in found) == (topic == "sensor_gps")
+
+
+def test_gps_without_position_fields_names_the_missing_one(tmp_path):
+    root = synthetic_folder(tmp_path / "s", reference=False)
+    p = root / "log_1_vehicle_gps_position_0.csv"
+    pd.read_csv(p).drop(columns=["lon"]).to_csv(p, index=False)
+    with pytest.raises(DropError, match="missing field") as e:
+        import_px4(root)
+    assert e.value.column == "lon" and "vehicle_gps_position" in str(e.value)
 
 
 def test_synthetic_written_and_loaded_with_reference(tmp_path):

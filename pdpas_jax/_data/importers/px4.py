@@ -12,12 +12,15 @@ clock, written as s; body frame FRD, navigation frame NED, as the contract's):
   are kept as the extra columns ``gyro_integral_dt_s`` and ``accel_integral_dt_s``. Normally an
   interval equals the step between timestamps; after a logger dropout it does not (the integral
   then covers only the last interval, the rest of the gap is lost), which is reported.
-- ``vehicle_gps_position`` -> ``gps.csv``: only fixes with ``fix_type >= 3`` (3-D or better);
+- ``vehicle_gps_position`` -> ``gps.csv`` (a log without it but with the receiver's own
+  ``sensor_gps``: that topic, with a note): only fixes with ``fix_type >= 3`` (3-D or better);
   ``lat``, ``lon`` (1e-7 deg), ``alt_ellipsoid`` (mm; when absent or zero, ``alt`` (mm, MSL) with a
   warning), ``vel_n_m_s, vel_e_m_s, vel_d_m_s``; ``eph`` -> ``pos_sigma_m`` (``epv`` in the extra
   column ``pos_sigma_d_m``), ``s_variance_m_s`` (a speed accuracy in m/s despite its name) ->
-  ``vel_sigma_m_s``. Fixes without valid velocity (``vel_ned_valid = 0``) or with a non-positive
-  accuracy are left out and counted in a warning.
+  ``vel_sigma_m_s``. PX4 1.14 and later log the position as ``latitude_deg``, ``longitude_deg``
+  (deg, float64), ``altitude_ellipsoid_m`` and ``altitude_msl_m`` (m) instead of ``lat``, ``lon``,
+  ``alt_ellipsoid``, ``alt``; either layout is read (`_GPS_LAYOUTS`). Fixes without valid velocity
+  (``vel_ned_valid = 0``) or with a non-positive accuracy are left out and counted in a warning.
 - The autopilot's own solution (EKF2), where logged, -> ``reference.csv`` (``[reference]``,
   ``source = "PX4 EKF2"``): rows at the ``vehicle_local_position`` times with valid horizontal and
   vertical position and velocity; velocity ``vx, vy, vz`` (NED); position from
@@ -63,6 +66,7 @@ __all__ = ["import_px4", "read_px4_topics"]
 TOPICS = (
     "sensor_combined",
     "vehicle_gps_position",
+    "sensor_gps",
     "vehicle_attitude",
     "vehicle_local_position",
     "vehicle_global_position",
@@ -255,12 +259,36 @@ def _imu(top: _Topic, warnings: list[str], notes: dict[str, Any]):
     return out, kind, top.rows
 
 
+#: The GPS position fields of each layout of PX4's GPS message, to the contract's units:
+#: ``name -> (latitude, longitude, ellipsoidal height, MSL height, scale to deg, scale to m)``.
+#: Up to PX4 1.13, integers in 1e-7 deg and mm; from PX4 1.14 (``sensor_gps`` renamed and
+#: reworked), float64 degrees and metres.
+_GPS_LAYOUTS = {
+    "1e-7 deg, mm (PX4 <= 1.13)": ("lat", "lon", "alt_ellipsoid", "alt", 1e-7, 1e-3),
+    "deg, m (PX4 >= 1.14)": (
+        "latitude_deg", "longitude_deg", "altitude_ellipsoid_m", "altitude_msl_m", 1.0, 1.0,
+    ),
+}  # fmt: skip
+
+
+def _gps_layout(df: pd.DataFrame, label: str):
+    """The `_GPS_LAYOUTS` entry whose latitude and longitude fields the topic has (the old one
+    where both are, as PX4 never logs both); none: the old layout's missing-field error."""
+    for name, fields in _GPS_LAYOUTS.items():
+        if fields[0] in df.columns and fields[1] in df.columns:
+            return name, fields
+    require_columns(df, ["lat", "lon"], label)  # raises, naming the first missing field
+    raise AssertionError  # pragma: no cover
+
+
 def _gps(top: _Topic, warnings: list[str], notes: dict[str, Any]):
     top = _ordered(top, warnings)
     df = top.df
+    layout, (f_lat, f_lon, f_ell, f_msl, to_deg, to_m) = _gps_layout(df, top.label)
+    notes["gps_layout"] = layout
     need = [
-        "lat",
-        "lon",
+        f_lat,
+        f_lon,
         "fix_type",
         "vel_n_m_s",
         "vel_e_m_s",
@@ -279,28 +307,29 @@ def _gps(top: _Topic, warnings: list[str], notes: dict[str, Any]):
             file=top.label,
             column="fix_type",
         )
-    h_ell = num.get("alt_ellipsoid")
+    unit = "mm" if to_m != 1.0 else "m"
+    h_ell = num.get(f_ell)
     use_ell = h_ell is not None and np.all(np.isfinite(h_ell[good])) and np.any(h_ell[good] != 0)
     if use_ell:
-        h = h_ell * 1e-3
-        notes["gps_height"] = "alt_ellipsoid (mm), WGS84 ellipsoidal"
+        h = h_ell * to_m
+        notes["gps_height"] = f"{f_ell} ({unit}), WGS84 ellipsoidal"
     else:
-        require_columns(df, ["alt"], top.label)
-        h = num["alt"] * 1e-3
+        require_columns(df, [f_msl], top.label)
+        h = num[f_msl] * to_m
         warnings.append(
-            f"{top.label}: no alt_ellipsoid; the heights are alt (MSL, not ellipsoidal as the "
+            f"{top.label}: no {f_ell}; the heights are {f_msl} (MSL, not ellipsoidal as the "
             "contract says): they differ by the geoid height there (tens of metres)"
         )
-        notes["gps_height"] = "alt (mm), MSL: no alt_ellipsoid logged"
-    if "alt" in num and use_ell:
-        sep = (h_ell - num["alt"])[good] * 1e-3
+        notes["gps_height"] = f"{f_msl} ({unit}), MSL: no {f_ell} logged"
+    if f_msl in num and use_ell:
+        sep = (h_ell - num[f_msl])[good] * to_m
         sep = sep[np.isfinite(sep)]
         notes["geoid_height_m"] = float(np.mean(sep)) if len(sep) else 0.0
     else:
         notes["geoid_height_m"] = 0.0
     cols = {
-        "lat_deg": num["lat"] * 1e-7,
-        "lon_deg": num["lon"] * 1e-7,
+        "lat_deg": num[f_lat] * to_deg,
+        "lon_deg": num[f_lon] * to_deg,
         "h_m": h,
         "vn": num["vel_n_m_s"],
         "ve": num["vel_e_m_s"],
@@ -442,6 +471,15 @@ def import_px4(source: str | os.PathLike, *, name: str | None = None) -> tuple[D
     """
     path = Path(source)
     topics, fmt, warnings = read_px4_topics(path)
+    receiver = topics.pop("sensor_gps", None)
+    if "vehicle_gps_position" not in topics and receiver is not None:
+        # the receiver's own messages: what vehicle_gps_position republishes (PX4's GPS
+        # blending of several receivers aside)
+        topics["vehicle_gps_position"] = receiver
+        warnings.append(
+            f"{receiver.label}: no vehicle_gps_position in the log; the fixes are the "
+            "receiver's own sensor_gps messages"
+        )
     for need in ("sensor_combined", "vehicle_gps_position"):
         if need not in topics:
             have = ", ".join(sorted(topics)) or "none of the topics read"
