@@ -63,6 +63,36 @@ def test_gps_with_gpa_accuracies(imported, messages):
     assert any("no GPA.Und" in w and "MSL" in w for w in found)
 
 
+def test_logs_before_3_3_are_timed_by_timems_and_gps_t(imported, messages, monkeypatch):
+    """Logs of ArduPilot before 3.3 (2015) stamp messages with TimeMS (ms), and GPS with T
+    (boot ms; its TimeMS is the GPS time of week): the same log rewritten that way imports to
+    the same samples and fixes, at the same times to the millisecond."""
+    import pdpas_jax._data.importers.ardupilot as ap
+
+    old = {}
+    for name, df in messages.items():
+        ms = (df["TimeUS"] // 1000).astype(np.int64)
+        df = df.drop(columns=["TimeUS"])
+        if name == "GPS":  # week milliseconds: nothing like the boot clock
+            old[name] = df.assign(TimeMS=ms + 86_400_000, T=ms)
+        elif name != "GPA":  # no GPA before 3.3
+            old[name] = df.assign(TimeMS=ms)
+    monkeypatch.setattr(ap, "read_dataflash", lambda p: (old, []))
+    drop, found = import_ardupilot("old.bin")
+    new, _ = imported
+    assert len(drop.imu) == len(new.imu) and len(drop.gps) == len(new.gps)
+    for a, b in ((drop.imu, new.imu), (drop.gps, new.gps)):
+        t_old, t_new = drop.to_absolute(a["t"]), new.to_absolute(b["t"])
+        np.testing.assert_allclose(t_old, t_new, atol=1e-3, rtol=0)
+    np.testing.assert_array_equal(drop.imu["gx"], new.imu["gx"])
+    assert any("no GPA messages" in w for w in found)
+    no_time = {"IMU": old["IMU"].drop(columns=["TimeMS"]), "GPS": old["GPS"]}
+    monkeypatch.setattr(ap, "read_dataflash", lambda p: (no_time, []))
+    with pytest.raises(DropError, match="no TimeUS field") as e:
+        import_ardupilot("old.bin")
+    assert e.value.column == "TimeUS" and "IMU" in str(e.value)
+
+
 def test_reference_from_the_ekf(imported, messages):
     drop, _ = imported
     ref = drop.reference

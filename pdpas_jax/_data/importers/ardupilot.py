@@ -1,6 +1,7 @@
 """ArduPilot DataFlash logs (``.bin``, read with pymavlink) -> a ``kind = "flight"`` drop.
 
 Mapping (every time is the message's ``TimeUS``, us on the autopilot's boot clock, written as s;
+logs before ArduPilot 3.3 have ``TimeMS``, ms, and ``GPS.T`` for the fixes, see `_time_field`;
 ArduPilot's body frame is FRD and its navigation frame NED, as the contract's):
 
 - IMU: the delta angles and velocities where the log has them (``IMT``-style fields ``DelAX,
@@ -138,10 +139,24 @@ def _first_instance(df: pd.DataFrame, field: str = "I") -> pd.DataFrame:
     return df
 
 
-def _timed(df: pd.DataFrame, label: str, warnings: list[str]) -> tuple[pd.DataFrame, np.ndarray]:
-    if "TimeUS" not in df.columns:
-        raise DropError("no TimeUS field", file=label, column="TimeUS")
-    t = pd.to_numeric(df["TimeUS"], errors="coerce").to_numpy(np.float64) / 1e6
+def _time_field(df: pd.DataFrame, label: str, gps: bool) -> tuple[str, float]:
+    """The boot-clock time field of a message and its unit (s per count). ArduPilot 3.3 and
+    later stamp every message with ``TimeUS`` (us); earlier logs with ``TimeMS`` (ms), except
+    ``GPS``, whose ``TimeMS`` is the GPS time of week and whose boot time is ``T`` (ms)."""
+    if "TimeUS" in df.columns:
+        return "TimeUS", 1e-6
+    old = "T" if gps else "TimeMS"
+    if old in df.columns:
+        return old, 1e-3
+    raise DropError(f"no TimeUS field (nor {old}, as logs before ArduPilot 3.3 have)",
+                    file=label, column="TimeUS")  # fmt: skip
+
+
+def _timed(
+    df: pd.DataFrame, label: str, warnings: list[str], gps: bool = False
+) -> tuple[pd.DataFrame, np.ndarray]:
+    field, unit = _time_field(df, label, gps)
+    t = pd.to_numeric(df[field], errors="coerce").to_numpy(np.float64) * unit
     fin = np.flatnonzero(np.isfinite(t))
     keep = fin[monotonic(t[fin], label, warnings, fin + 1)]
     return df.iloc[keep].reset_index(drop=True), t[keep]
@@ -186,7 +201,7 @@ def _gps(msgs, label, warnings, notes):
     if "GPS" not in msgs:
         raise DropError("no GPS messages in the log", file=label)
     lab = f"{label}:GPS"
-    df, t = _timed(_first_instance(msgs["GPS"]), lab, warnings)
+    df, t = _timed(_first_instance(msgs["GPS"]), lab, warnings, gps=True)
     v = _values(df, ("Status", "Lat", "Lng", "Alt", "Spd", "GCrs", "VZ"), lab)
     status, lat, lon, alt, spd, crs, vz = v.T
     good = status >= 3
@@ -355,7 +370,7 @@ def import_ardupilot(path: str | os.PathLike, *, name: str | None = None) -> tup
     source_tbl = {
         "format": "ArduPilot DataFlash",
         "path": str(p.resolve()),
-        "clock_unit": "s since the autopilot booted (TimeUS)",
+        "clock_unit": "s since the autopilot booted (TimeUS, or TimeMS / GPS.T before 3.3)",
         "origin": "the first GPS fix with Status >= 3",
         "notes": [f"{k}: {v}" for k, v in notes.items()],
         "warnings": list(warnings),
