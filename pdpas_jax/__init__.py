@@ -40,6 +40,8 @@ from ._core.analytic import coning as pose_coning  # noqa: F401 (public alias)
 from ._core.analytic import dynamic as pose_dynamic  # noqa: F401 (public alias)
 from ._core.analytic import stationary as pose_stationary  # noqa: F401 (public alias)
 from ._core.compile import COMPILER_OPTIONS as COMPILER_OPTIONS
+from ._core.compile import run_program as run_program
+from ._core.compile import set_program_runner as set_program_runner
 from ._core.earth import GAMMA_EQUATOR as GAMMA_EQUATOR
 from ._core.earth import GAMMA_POLE as GAMMA_POLE
 from ._core.earth import OMEGA_IE as OMEGA_IE

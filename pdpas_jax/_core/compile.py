@@ -40,8 +40,10 @@ between its backends, which a GPU compilation should accept and ignore).
 from __future__ import annotations
 
 import re
+from collections.abc import Callable
+from typing import Any
 
-__all__ = ["COMPILER_OPTIONS"]
+__all__ = ["COMPILER_OPTIONS", "run_program", "set_program_runner"]
 
 
 def _options() -> dict:
@@ -55,3 +57,46 @@ def _options() -> dict:
 
 #: ``compiler_options`` for ``jax.jit`` of the application's big programs (module docstring).
 COMPILER_OPTIONS: dict = _options()
+
+
+# ------------------------------------------------------------------ how programs are run
+#
+# Every estimator and fit here is one ``jax.jit`` program. A plain call traces the Python
+# function and lowers it on every new process before the compilation cache can even be
+# consulted: for the aircraft initial condition (a Levenberg-Marquardt loop and a ``jacfwd``),
+# the stationary calibration or the yaw bank of a flight that costs seconds on each ``pdpas
+# process``. The application keeps whole compiled executables on disk (``pdpas_jax.app``'s
+# stored executables) and installs its loader with :func:`set_program_runner`; the layers
+# below it cannot import it, so this lowest layer only offers the hook. Without a runner (a
+# library user), :func:`run_program` is the jitted call itself. A runner must return exactly
+# what ``jitted(*args, **static)`` returns (the stored executable is the one that call
+# compiles, so the numbers are identical).
+
+Runner = Callable[..., Any]  # runner(name, jitted, *args, **static) -> jitted(*args, **static)
+
+_runner: list[Runner | None] = [None]
+
+
+def set_program_runner(runner: Runner | None) -> Runner | None:
+    """Install ``runner`` for the compiled programs of the estimators and fits (None: plain
+    jitted calls).
+
+    Args:
+        runner: ``runner(name, jitted, *args, **static)``, returning
+            ``jitted(*args, **static)``: ``name`` names the program (one per function),
+            ``args`` are its dynamic arguments (pytrees of arrays or Python scalars) and
+            ``static`` its static keyword arguments.
+
+    Returns:
+        The runner installed before (to restore it).
+    """
+    previous, _runner[0] = _runner[0], runner
+    return previous
+
+
+def run_program(name: str, jitted, *args, **static):
+    """``jitted(*args, **static)``, through the installed runner if there is one."""
+    runner = _runner[0]
+    if runner is None:
+        return jitted(*args, **static)
+    return runner(name, jitted, *args, **static)

@@ -19,6 +19,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .._core.compile import run_program
 from .._core.errors import DropWarning
 from .._core.state import Imu
 from .noise_id import find_motionless
@@ -106,7 +107,8 @@ def coarse_align(
                 np.array([np.arctan2(-dv[1], -dv[2]), np.arctan2(dv[0], np.hypot(dv[1], dv[2]))]),
             )
     res = yaw_gsf(imu, gps_t, gps_v_n, gps_vel_sigma, n_models=n_models, noise=noise, **kw)
-    verdict = yaw_converged(res.t, res.yaw_var, yaw_sigma_max_rad, hold_s)
+    verdict = run_program("yaw_converged", yaw_converged, res.t, res.yaw_var,
+                          float(yaw_sigma_max_rad), float(hold_s))  # fmt: skip
     converged = bool(verdict.converged)
     if converged:
         k = int(verdict.index)

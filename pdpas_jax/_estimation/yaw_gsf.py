@@ -54,6 +54,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
+from .._core.compile import run_program
 from .._core.errors import DropError
 from .._core.rotation import (
     dcm_from_quat,
@@ -104,7 +105,8 @@ class GsfNoise(NamedTuple):
 
 
 class GsfResult(NamedTuple):
-    """Per-IMU-sample output of :func:`yaw_gsf` (leading axis: the N IMU samples; M models)."""
+    """Per-IMU-sample output of :func:`yaw_gsf` (leading axis: the N IMU samples; M models),
+    host (NumPy) arrays."""
 
     t: Array  # (N,) s
     yaw: Array  # (N,) rad in (-pi, pi]: Gaussian-sum mean heading
@@ -337,7 +339,7 @@ def _run_bank(steps: _Step, init: _Model, noise: GsfNoise):
     models, outs = init, []
     for k in range(0, n + n_pad, CHUNK):
         chunk = jax.tree.map(lambda x, k=k: x[k : k + CHUNK], full)
-        models, out = _run_chunk(models, chunk, noise)
+        models, out = run_program("yaw_gsf_chunk", _run_chunk, models, chunk, noise)
         outs.append(out)
     # outputs: time first, then S
     return [np.concatenate([np.asarray(o[i]) for o in outs])[:n] for i in range(len(outs[0]))]
@@ -364,11 +366,14 @@ def _blocks(t, dth, dv, gap, k: int):
     pad = nb * k - n1
     dth_p = np.concatenate([dth[1:], np.zeros((pad, 3))]).reshape(nb, k, 3)
     dv_p = np.concatenate([dv[1:], np.zeros((pad, 3))]).reshape(nb, k, 3)
-    q = jnp.tile(jnp.array([1.0, 0.0, 0.0, 0.0]), (nb, 1))
-    acc = jnp.zeros((nb, 3))
+    # host arrays in, compiled programs (run_program: stored executables under ``pdpas``) for
+    # the arithmetic: an eager JAX operation costs a new process a lowering each
+    q = np.tile(np.array([1.0, 0.0, 0.0, 0.0]), (nb, 1))
+    acc = np.zeros((nb, 3))
     for i in range(k):
-        q, acc = _compose(q, acc, jnp.asarray(dth_p[:, i]), jnp.asarray(dv_p[:, i]))
-    dth_b = np.concatenate([np.zeros((1, 3)), np.asarray(rotvec_from_quat(q))])
+        q, acc = run_program("yaw_gsf_compose", _compose, q, acc, dth_p[:, i], dv_p[:, i])
+    rotvec = np.asarray(run_program("yaw_gsf_rotvec", _rotvec_from_quat, q))
+    dth_b = np.concatenate([np.zeros((1, 3)), rotvec])
     dv_b = np.concatenate([np.zeros((1, 3)), np.asarray(acc)])
     last = np.minimum(np.arange(1, nb + 1) * k, n1)  # index (into t) of each block's end
     tb = np.concatenate([t[:1], t[last]])
@@ -378,6 +383,7 @@ def _blocks(t, dth, dv, gap, k: int):
 
 _level_all = jax.jit(jax.vmap(level_rp, in_axes=(None, None, 0)))
 _quat_from_rpy = jax.jit(quat_from_rpy)
+_rotvec_from_quat = jax.jit(rotvec_from_quat)
 
 
 def _gps_acceleration(gps_t, gps_v, t0, t1):
@@ -469,10 +475,10 @@ def yaw_gsf(
     if roll_pitch0_rad is None:
         gv = gps_v if gps_v.shape[1] == 3 else np.column_stack([gps_v, np.zeros(len(gps_v))])
         a_n = _gps_acceleration(gps_t, gv, t[0] - 0.5 * level_s, t[k_lev - 1] + 0.5 * level_s)
-        rp = np.asarray(_level_all(jnp.asarray(f_b), jnp.asarray(a_n), jnp.asarray(yaws)))
+        rp = np.asarray(run_program("yaw_gsf_level", _level_all, f_b, a_n, np.asarray(yaws)))
     else:
         rp = np.broadcast_to(np.asarray(roll_pitch0_rad, np.float64), (yaws.size, 2))
-    q0 = np.asarray(_quat_from_rpy(jnp.asarray(np.column_stack([rp, yaws]))))
+    q0 = np.asarray(run_program("quat_from_rpy", _quat_from_rpy, np.column_stack([rp, yaws])))
     j0 = int(np.argmax(valid))
     bg0 = np.zeros(3) if gyro_bias_b is None else np.asarray(gyro_bias_b, np.float64)
     sb = noise.gyro_bias_sigma_rad_s if gyro_bias_sigma_rad_s is None else gyro_bias_sigma_rad_s
@@ -481,25 +487,25 @@ def yaw_gsf(
     P0 = np.diag([sv**2, sv**2, noise.tilt_sigma_rad**2, noise.tilt_sigma_rad**2,
                   yaw_sigma0**2, sb**2, sb**2, sb**2])
     init = _Model(
-        q_nb=jnp.asarray(q0.reshape(n_s, m, 4)),
-        v_ne=jnp.asarray(np.broadcast_to(z[j0], (n_s, m, 2))),
-        bg_b=jnp.asarray(np.broadcast_to(bg0, (n_s, m, 3))),
-        P=jnp.asarray(np.broadcast_to(P0, (n_s, m, NX, NX))),
-        log_w=jnp.full((n_s, m), -math.log(m)),
+        q_nb=q0.reshape(n_s, m, 4),
+        v_ne=np.ascontiguousarray(np.broadcast_to(z[j0], (n_s, m, 2))),
+        bg_b=np.ascontiguousarray(np.broadcast_to(bg0, (n_s, m, 3))),
+        P=np.ascontiguousarray(np.broadcast_to(P0, (n_s, m, NX, NX))),
+        log_w=np.full((n_s, m), -math.log(m)),
     )
     steps = _Step(
         dtheta_b=dth_b, dv_b=dv_b, dt=dt_b, gap=gap_b, has_fix=valid, z=z,
         r_var=np.where(valid[:, None], sig**2, 1.0),
     )
-    noise = GsfNoise(*(jnp.asarray(x, jnp.float64) for x in noise))
+    noise = GsfNoise(*(np.asarray(x, np.float64) for x in noise))
     out = _run_bank(steps, init, noise)
     if np.ndim(yaw0_rad) == 0:
         out = [o[:, 0] for o in out]
     else:
         out = [np.moveaxis(o, 1, 0) for o in out]  # starts first
-    yaw, yaw_var, rp_o, rp_var, w, yaw_i, v_ne, bg = (jnp.asarray(o) for o in out)
+    yaw, yaw_var, rp_o, rp_var, w, yaw_i, v_ne, bg = out  # host arrays (NumPy)
     return GsfResult(
-        t=jnp.asarray(tb),
+        t=np.asarray(tb),
         yaw=yaw,
         yaw_var=yaw_var,
         roll_pitch=rp_o,
@@ -508,8 +514,8 @@ def yaw_gsf(
         yaw_models=yaw_i,
         v_ne=v_ne,
         gyro_bias_b=bg,
-        gps_used=jnp.asarray(valid),
-        gap=jnp.asarray(gap_b),
+        gps_used=np.asarray(valid),
+        gap=np.asarray(gap_b),
     )
 
 

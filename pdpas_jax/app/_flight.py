@@ -40,9 +40,11 @@ import dataclasses
 import math
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._core.compile import run_program
 from .._core.earth import radii
 from .._core.errors import DropError
 from .._core.imu import SensorErrors
@@ -63,6 +65,12 @@ ALIGN_YAW_SIGMA_DEG = 12.0  # the heading counts as known below this (EKF's line
 ALIGN_HOLD_S = 5.0
 YAW_SIGMA_FLOOR_DEG = 5.0  # the main filter's yaw sigma at the start is never below this
 CARRY_GYRO_BIAS_SIGMA = 0.05 * DEG  # rad/s: the bank's residual gyro bias over the carry back
+
+# Rotations of host arrays as compiled programs (run through `run_program`: stored executables
+# under ``pdpas``): an eager JAX call costs a new process a lowering of each of its operations.
+_quat_from_rpy = jax.jit(quat_from_rpy)
+_rpy_from_quat = jax.jit(rpy_from_quat)
+_dcm_from_quat = jax.jit(dcm_from_quat)
 
 
 class HeadingStart(NamedTuple):
@@ -174,10 +182,10 @@ def heading_start(drop: Drop, imu: Imu, yaw0_rad: float = 0.0) -> HeadingStart:
     k = int(a.index)
     dt = np.diff(t[: k + 1], prepend=t[0])[1:, None]
     q_b0_bk = body_rotation(np.asarray(imu.dtheta_b)[: k + 1], np.asarray(a.gyro_bias_b) * dt)
-    q_nbk = np.asarray(quat_from_rpy(jnp.asarray(a.rpy_rad)))
+    q_nbk = np.asarray(run_program("quat_from_rpy", _quat_from_rpy, np.asarray(a.rpy_rad)))
     conj = q_b0_bk * np.array([1.0, -1.0, -1.0, -1.0])
     q_nb0 = _qmul(q_nbk, conj)
-    rpy0 = np.asarray(rpy_from_quat(jnp.asarray(q_nb0)))
+    rpy0 = np.asarray(run_program("rpy_from_quat", _rpy_from_quat, q_nb0))
     carry = CARRY_GYRO_BIAS_SIGMA * (t[k] - t[0])
     sig = np.hypot(np.asarray(a.rpy_sigma_rad), carry)
     sig[:2] = np.maximum(sig[:2], 1.0 * DEG)
@@ -457,7 +465,7 @@ def withhold(fixes, mask: np.ndarray):
     turned into padding (non-finite time): the same shapes, so the same compiled filter."""
     mask = np.asarray(mask, bool)
     idx = np.concatenate([np.flatnonzero(~mask), np.flatnonzero(mask)])
-    out = type(fixes)(*(jnp.asarray(x)[idx] for x in fixes))
+    out = type(fixes)(*(jnp.asarray(np.asarray(x)[idx]) for x in fixes))
     t = np.asarray(out.t).copy()
     t[t.size - int(mask.sum()) :] = np.nan
     return out._replace(t=jnp.asarray(t))
@@ -489,7 +497,8 @@ def withheld_position_nis(smooth, fixes, mask: np.ndarray, lever_b) -> tuple[flo
         dlon * (R_N + h) * np.cos(lat),
         -(np.asarray(fixes.h_m)[idx] - h),
     ])
-    C = np.asarray(dcm_from_quat(jnp.asarray(nav.q_nb)[k]))
+    # every sample's DCM (one program per record length), then the fixes' samples on the host
+    C = np.asarray(run_program("dcm_from_quat", _dcm_from_quat, nav.q_nb))[k]
     e = d - C @ np.asarray(lever_b, np.float64)
     sig = np.asarray(smooth.sigma)[k, 0:3]
     r = np.asarray(sigma3(fixes.pos_sigma_m, int(np.asarray(fixes.t).size)))[idx]
