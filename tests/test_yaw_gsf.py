@@ -94,6 +94,31 @@ def test_eight_starts_converge_to_the_true_yaw(sim_record):
         assert bool(v.converged) and float(v.t) < 30.0
 
 
+def test_bank_runs_its_programs_through_the_runner_with_the_same_result(sim_record):
+    """The bank's compiled programs go through ``pdpas_jax.set_program_runner`` (the hook by
+    which ``pdpas`` runs them from stored executables, no tracing in a warm process), and a
+    runner that calls them gives exactly the plain result."""
+    imu, gps_t, gps_v, _, _ = sim_record
+    plain = yaw_gsf(imu, gps_t, gps_v, 0.1, yaw0_rad=STARTS[:2])
+    seen = []
+
+    def runner(name, jitted, *args, **static):
+        seen.append(name)
+        return jitted(*args, **static)
+
+    previous = pj.set_program_runner(runner)
+    try:
+        routed = yaw_gsf(imu, gps_t, gps_v, 0.1, yaw0_rad=STARTS[:2])
+    finally:
+        pj.set_program_runner(previous)
+    assert {"yaw_gsf_chunk", "yaw_gsf_compose", "yaw_gsf_rotvec", "yaw_gsf_level",
+            "quat_from_rpy"} <= set(seen)  # fmt: skip
+    assert seen.count("yaw_gsf_chunk") == math.ceil(len(plain.t) / 2048)  # one per chunk
+    for a, b in zip(plain, routed, strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert all(isinstance(x, np.ndarray) for x in routed)  # host arrays: no eager indexing
+
+
 def _px4():
     import pandas as pd
 
