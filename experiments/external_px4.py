@@ -18,6 +18,13 @@ loaded with ``allow_gaps=True`` and processed as it comes (``kind = "flight"``).
 * NaveGo's synthetic set without its stated alignment (``ini_align`` removed, processed as a
   flight): yaw error at the end against ``ref.mat``.
 
+The fixes' latency: the flight chain moves the fixes to their measurement times by the
+latency it estimates from the record (``pdpas_jax.app._latency``: PX4 stamps a fix when its
+driver parsed it). Every error above is against the fix at its stamp, as logged (the targets);
+the same against the fix at its estimated measurement time is beside it
+(``..._at_measurement``), since a solution aligned in time with the IMU differs from the
+stamped fixes by the speed times the latency.
+
 The flight chain scales its IMU process noise from the record's own withheld fixes
 (``gps_noise_scale.process_noise`` in the diagnostics, quoted in ``all_gps``); in the withheld
 runs that check sees only the fixes left, in windows of its own placed inside uninterrupted
@@ -143,6 +150,11 @@ def run(drop: pj.Drop, withheld=(), yaw0_deg: float = 0.0) -> dict:
         pds = g["pos_sigma_d_m"].to_numpy() if "pos_sigma_d_m" in g else ps
         fix_sig = np.column_stack([ps, ps, pds])
         e = sol - ned
+        # The same against the fixes at their measurement times: the stamp less the latency
+        # the run estimated (``gps_latency``; 0 where none was significant)
+        lag = float((diag.get("gps_latency") or {}).get("latency_s", 0.0))
+        e_meas = np.column_stack([np.interp(gt - lag, tt, f[c]) for c in "ned"]) - ned
+        vel_meas = np.column_stack([np.interp(gt - lag, tt, f[c]) for c in ("vn", "ve", "vd")])
         # Coverage of solution minus withheld fix (module docstring): the receiver's slowly
         # varying error is in both (the solution is tied to the neighbouring fixes of the same
         # receiver), so it is counted in neither: the solution's sigma without the absolute
@@ -156,6 +168,10 @@ def run(drop: pj.Drop, withheld=(), yaw0_deg: float = 0.0) -> dict:
             "horiz": np.hypot(e[:, 0], e[:, 1]),
             "vert": np.abs(e[:, 2]),
             "vel": np.linalg.norm(vel - g[["vn", "ve", "vd"]].to_numpy(), axis=1),
+            "horiz_at_measurement": np.hypot(e_meas[:, 0], e_meas[:, 1]),
+            "vel_at_measurement": np.linalg.norm(vel_meas - g[["vn", "ve", "vd"]].to_numpy(),
+                                                 axis=1),  # fmt: skip
+            "latency_s": lag,
             "within_2sigma": within,
             # the earlier definition: the floored sigma and the stated fix sigma (the
             # receiver's correlated error counted twice)
@@ -186,6 +202,8 @@ def withheld_stats(res: dict, spans=(), t0: float = 0.0) -> dict:
             "max_horiz_m": float(w["horiz"][m].max()),
             "max_vert_m": float(w["vert"][m].max()),
             "rms_horiz_m": rms(w["horiz"][m]),
+            "max_horiz_at_measurement_m": float(w["horiz_at_measurement"][m].max()),
+            "rms_horiz_at_measurement_m": rms(w["horiz_at_measurement"][m]),
             "coverage_2sigma_pct": float(100.0 * w["within_2sigma"][m].mean()),
             "coverage_2sigma_stated_pct": float(100.0 * w["within_2sigma_stated"][m].mean()),
         }
@@ -257,6 +275,9 @@ def main(argv=None) -> int:
         "rms_vert_m": rms(u["vert"]),
         "rms_vel_m_s": rms(u["vel"]),
         "max_horiz_m": float(u["horiz"].max()),
+        "gps_latency": base["summary"]["methods"]["best"]["diagnostics"].get("gps_latency"),
+        "rms_horiz_at_measurement_m": rms(u["horiz_at_measurement"]),
+        "rms_vel_at_measurement_m_s": rms(u["vel_at_measurement"]),
         "gate_lifted": base["summary"]["methods"]["best"]["diagnostics"]["gate_lifted"],
         "alignment": base["summary"]["alignment"],
         "noise_model": base["summary"]["noise_model"],

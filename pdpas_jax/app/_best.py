@@ -30,6 +30,7 @@ from .._estimation.step import DEFAULT_GATE_PROBABILITY
 from . import _executables
 from ._flight import gap_growth, gap_process_noise, process_noise_scale, scale_noise
 from ._initial import InitialConditions, runin_start, state_record
+from ._latency import correct_latency
 from ._outage import MIN_OUTAGE_S, choose_outage_scale, scaled_noise, start_test
 from ._records import FIX_BUCKET, Solution, initial_rpy_deg, pad_imu, trim
 from ._saturation import (
@@ -340,6 +341,19 @@ def _passes(log: StepLog, label: str, run, args: tuple, dec: int, *, adapt: bool
         forward, smooth = log.run(
             "best: EKF + RTS again without the gate", run, *args, gate=False, decimation=dec, **kw
         )
+    latency = None
+    if adapt:  # flights: fixes stamped by the autopilot's log lag their measurement (_latency)
+
+        def again(f):
+            return log.run(
+                "best: EKF + RTS again, GPS fixes at their measured latency", run, *args[:3], f,
+                *args[4:], gate=not gate_lifted, decimation=dec, **kw,
+            )  # fmt: skip
+
+        (forward, smooth), fixes0, latency = correct_latency(
+            (forward, smooth), fixes0, again, args[2]
+        )
+        args = (*args[:3], fixes0, *args[4:])
     fixes, noise_info = adapt_gps_noise(fixes0, forward.fix_updates) if adapt else (None, None)
     if fixes is not None:
         forward, smooth = log.run(
@@ -363,7 +377,7 @@ def _passes(log: StepLog, label: str, run, args: tuple, dec: int, *, adapt: bool
             "best: process noise from withheld fixes", process_noise_scale, run_pass, fx,
             args[4], args[5],
         )
-        noise_info = {**(noise_info or {}), "process_noise": q_info}
+        noise_info = {**(noise_info or {}), "process_noise": q_info, "gps_latency": latency}
         if q > 1.0:
             forward, smooth = run_pass(fx, scale_noise(args[4], q), gate=not gate_lifted)
     return forward, smooth, gate_lifted, noise_info
@@ -414,6 +428,7 @@ def run_best(
     if clip_info is not None:
         sol.diagnostics["imu_clipping"] = clip_info
     if noise_info is not None:
+        sol.diagnostics["gps_latency"] = noise_info.pop("gps_latency", None)
         sol.diagnostics["gps_noise_scale"] = noise_info
     if outage is not None:
         sol.diagnostics["outage_model"] = outage
@@ -683,6 +698,7 @@ def run_best_flight(drop, imu, ic, errors, bias_sigma, events, log, gaps) -> Sol
         extra=jnp.asarray(extra),
     )
     sol = best_solution(inp, smooth, forward.fix_updates, gate_lifted)
+    sol.diagnostics["gps_latency"] = noise_info.pop("gps_latency", None)
     sol.diagnostics["gps_noise_scale"] = noise_info
     sol.diagnostics["bridged_gaps"] = [
         {
