@@ -16,7 +16,11 @@ sigmas as the method writes them.
 
 Per drop also the smoothed start's move from the start prior in the spread the model gives it
 (``start_update_nis``, ~chi-square of 3 degrees of freedom where the outage model and the start
-prior are honest).
+prior are honest), the descent's own estimate of the start carried back through the outage
+against truth (``start_backward_*``), and the chance, under the model's own covariances, that
+the smoothed start is worse than its prior (``start_worse_probability``; per grade, the drops
+seen worse next to the sum of those chances): ~0.4 for an honest model, so "never worse on any
+drop" is not a target a smoother that takes weight from the descent can meet.
 
 Run: ``nice -n 5 python experiments/accuracy.py [--seeds 3] [--quick]`` (3 scenarios x 3 IMU
 grades x seeds short drops; ~30 s a drop warm on 2 shared cores, ~15 min in all).
@@ -158,8 +162,52 @@ def start_update(row: dict) -> dict:
     spread = np.square(row["start_ic_sigma_ned_m"]) - np.square(row["best_start_sigma_ned_m"])
     # plus the prior carried from its time to first motion with its velocity (~0.05 m/s over
     # the ~2 s pre-roll): where the fixes add nothing the spread is that, not zero
-    z2 = d**2 / (np.maximum(spread, 0.0) + START_CARRY_M**2)
-    return {"start_update_nis": float(z2.sum()), "start_update_m": d.tolist()}
+    spread = np.maximum(spread, 0.0) + START_CARRY_M**2
+    z2 = d**2 / spread
+    out = {"start_update_nis": float(z2.sum()), "start_update_m": d.tolist()}
+    out.update(start_backward(row, d, spread))
+    return out
+
+
+#: Draws of the model's own start errors per drop (start_backward's worse-than-prior
+#: probability); a fixed generator, so that a re-run writes the same numbers.
+START_WORSE_DRAWS = 20000
+
+
+def start_backward(row: dict, d: np.ndarray, spread: np.ndarray) -> dict:
+    """The descent's estimate of the start carried back through the outage, against truth, and
+    what the model itself expects of the smoothed start.
+
+    Per axis, with the prior's variance ``P_p`` and the move ``d`` over its spread
+    ``P_p - P_s`` (:func:`start_update`), the backward estimate is ``x_b = x_p + d0`` with
+    ``d0 = P_p d / (P_p - P_s)`` and variance ``P_b = P_p^2 / (P_p - P_s) - P_p`` (the
+    two-filter form, ``pdpas_jax/app/_outage.py``): its error against truth is
+    ``start_ic_error + d0``, and ``start_backward_z`` that error over ``sqrt(P_b)`` (RMS 1
+    where the outage model is honest). Where the smoother barely moves the start (the
+    horizontal of a poor IMU) the spread is mostly the carry term and the numbers say little.
+
+    ``start_worse_probability``: the chance that the smoothed start (3-D) is further from truth
+    than its prior, for Gaussian prior and backward errors of exactly the stated covariances
+    (independent; the smoothed start their inverse-variance blend). Even for an honest model
+    it is far from zero: a blend that takes any weight from the descent is worse than the prior
+    alone on every drop whose prior happened to draw a small error (measured: 0.35 / 0.42 /
+    0.45 on average for tactical / consumer / paper, the accuracy study's four seed sets)."""
+    pp = np.square(np.asarray(row["start_ic_sigma_ned_m"], np.float64))
+    e_p = np.asarray(row["start_ic_error_ned_m"], np.float64)
+    gain = pp / spread
+    e_b = e_p + gain * d
+    pb = np.maximum(pp * gain - pp, 1e-12)
+    rng = np.random.default_rng(0)
+    ep = rng.standard_normal((START_WORSE_DRAWS, 3)) * np.sqrt(pp)
+    eb = rng.standard_normal((START_WORSE_DRAWS, 3)) * np.sqrt(pb)
+    es = ep + (pp / (pp + pb)) * (eb - ep)
+    worse = np.linalg.norm(es, axis=1) > np.linalg.norm(ep, axis=1)
+    return {
+        "start_backward_error_ned_m": e_b.tolist(),
+        "start_backward_sigma_ned_m": np.sqrt(pb).tolist(),
+        "start_backward_z": (e_b / np.sqrt(pb)).tolist(),
+        "start_worse_probability": float(worse.mean()),
+    }
 
 
 def one_drop(scenario: str, preset: str, seed: int, receiver: str = RECEIVER) -> dict:
@@ -197,6 +245,22 @@ def one_drop(scenario: str, preset: str, seed: int, receiver: str = RECEIVER) ->
     row["clip_put_back_deg"] = [sum(b) for b in clip.get("put_back_deg", [])]
     row["best_seconds"] = sum(s["seconds"] for s in log.steps if s["step"].startswith("best:"))
     return row
+
+
+def _z_rms(zs: list) -> list[float]:
+    """RMS per axis of per-drop (3,) normalised errors (None where a drop has none)."""
+    z = np.array([x for x in zs if x is not None], np.float64).reshape(-1, 3)
+    return [round(float(v), 3) for v in np.sqrt(np.nanmean(np.square(z), axis=0))]
+
+
+def _worse(row: dict, key: str) -> bool:
+    """The smoothed start (3-D) further from truth than ``key``'s (``start_ic``: the run-in
+    blend; ``ic_start``: the 1553 initial condition)."""
+    return bool(
+        np.isfinite(row[f"{key}_horiz_m"])
+        and np.hypot(row["best_start_horiz_m"], row["best_start_vert_m"])
+        > np.hypot(row[f"{key}_horiz_m"], row[f"{key}_vert_m"])
+    )
 
 
 def figure(rows: list[dict], path: Path) -> None:
@@ -343,6 +407,15 @@ def main() -> None:
                 "start_update_nis_over_gate": sum(
                     r["start_update_nis"] > START_NIS_GATE for r in sel
                 ),
+                # the descent's start through the outage against truth (start_backward): RMS of
+                # error / sigma per axis n, e, d (1 where the outage model is honest)
+                "start_backward_z_rms": _z_rms([r.get("start_backward_z") for r in sel]),
+                # drops whose smoothed start is worse than its prior: seen, and expected of the
+                # model's own covariances (the sum of start_worse_probability)
+                "starts_worse_than_prior": sum(_worse(r, "start_ic") for r in sel),
+                "starts_worse_than_prior_expected": float(
+                    np.nansum([r.get("start_worse_probability", np.nan) for r in sel])
+                ),
                 "cover_aircraft": cover["aircraft"],
                 "cover_exit_to_gps": cover["exit_to_gps"],
                 "cover_canopy_gps": cover["canopy_gps"],
@@ -398,13 +471,7 @@ def main() -> None:
         ("ic_start", "the 1553 initial condition alone"),
         ("start_ic", "its own start (run-in blend) alone"),
     ):
-        worse = [
-            r
-            for r in rows
-            if np.isfinite(r[f"{key}_horiz_m"])
-            and np.hypot(r["best_start_horiz_m"], r["best_start_vert_m"])
-            > np.hypot(r[f"{key}_horiz_m"], r[f"{key}_vert_m"])
-        ]
+        worse = [r for r in rows if _worse(r, key)]
         targets.append(
             target(
                 f"drops whose smoothed start (3-D) is worse than {label}",
