@@ -236,6 +236,13 @@ def one_drop(scenario: str, preset: str, seed: int, receiver: str = RECEIVER) ->
     row["gate_lifted"] = bool(diag.get("gate_lifted"))
     # the outage model's scale fitted to the drop (1: the datasheet model; nan: not tested)
     row["outage_scale"] = float((diag.get("outage_model") or {}).get("scale", float("nan")))
+    # the filter's own start test (_outage.start_test) of the datasheet model's pass and of the
+    # pass taken: the move at the filter's start (t0, not first motion) over P_p - P_s there,
+    # ~chi-square of 3 degrees of freedom (mean 3) where the outage model and the prior are honest
+    trace = (diag.get("outage_model") or {}).get("trace") or [{}]
+    row["start_nis_datasheet"] = float(trace[0].get("start_nis", float("nan")))
+    taken = [t for t in trace if t.get("scale") == row["outage_scale"]] or [{}]
+    row["start_nis_taken"] = float(taken[0].get("start_nis", float("nan")))
     # IMU rows clipped at the sensor's range (gyro + accel, all axes; app/_saturation.py) and
     # the lost rotation the best method put back (deg, its last relinearisation's first event)
     clip = diag.get("imu_clipping") or {}
@@ -410,6 +417,10 @@ def main() -> None:
                 # the descent's start through the outage against truth (start_backward): RMS of
                 # error / sigma per axis n, e, d (1 where the outage model is honest)
                 "start_backward_z_rms": _z_rms([r.get("start_backward_z") for r in sel]),
+                "start_nis_datasheet_mean": float(
+                    np.nanmean([r["start_nis_datasheet"] for r in sel])
+                ),
+                "start_nis_taken_mean": float(np.nanmean([r["start_nis_taken"] for r in sel])),
                 # drops whose smoothed start is worse than its prior: seen, and expected of the
                 # model's own covariances (the sum of start_worse_probability)
                 "starts_worse_than_prior": sum(_worse(r, "start_ic") for r in sel),
