@@ -6,10 +6,10 @@ receiver and the true trajectory, ``ref.mat``), imu1, 300 s, processed as a flig
 ``ini_align`` removed, as ``external_px4.py`` does): its fixes are stamped at measurement, so a
 latency ``L`` is added to their stamps (``t + L``: a log that stamps the fix ``L`` s after the
 receiver measured it). Per latency, with the correction (the product) and without it (the fixes
-fused at their stamps, ``correct_latency`` bypassed): the latency estimated and the errors of the
-smoothed solution against the truth (horizontal and vertical position RMS, velocity RMS), and the
-velocity fixes the gate rejected. Also the estimate on the real PX4 log 376 (no truth; BSD
-3-clause, Lorenz Meier, ``../shared/data/px4-log376/LICENSE``).
+fused at their stamps, ``process_drop(..., gps_latency_s=0)``): the latency estimated and the
+errors of the smoothed solution against the truth (horizontal and vertical position RMS,
+velocity RMS), and the velocity fixes the gate rejected. Also the estimate on the real PX4 log
+376 (no truth; BSD 3-clause, Lorenz Meier, ``../shared/data/px4-log376/LICENSE``).
 
 Run: ``python experiments/latency_study.py``; writes ``experiments/results/latency_study.json``.
 """
@@ -30,7 +30,6 @@ jax.config.update("jax_enable_x64", True)
 import numpy as np  # noqa: E402
 
 import pdpas_jax as pj  # noqa: E402
-import pdpas_jax.app._best as best  # noqa: E402
 from pdpas_jax.app import process_drop  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -61,15 +60,9 @@ def navego_flight(latency_s: float) -> pj.Drop:
 def errors(drop: pj.Drop, correct: bool) -> dict:
     """Process ``drop`` (best method), with or without the latency correction; errors against
     its truth over the whole record."""
-    saved = best.correct_latency
-    if not correct:
-        best.correct_latency = lambda first, fixes, again, imu: (first, fixes, None)
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            r = process_drop(drop, ("best",), progress=None)
-    finally:
-        best.correct_latency = saved
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        r = process_drop(drop, ("best",), progress=None, gps_latency_s=None if correct else 0.0)
     f = r.frames["best"]
     truth = r.drop.truth
     t, tt = f["t"].to_numpy() - r.drop.epoch, truth["t"].to_numpy()

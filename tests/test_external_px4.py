@@ -125,3 +125,21 @@ def test_licence_notice_travels_with_the_results():
     lic = _study().data_licence()
     assert "Lorenz Meier" in lic["notice"] and lic["licence"] == "BSD 3-clause"
     assert np.isfinite(len(lic["source"]))
+
+
+def test_fix_latency_estimated_and_a_stated_one_kept(short):
+    """PX4 stamps a fix when its driver parsed it: the record shows its latency (the full log:
+    0.16 s; PX4's own EKF assumes 0.11 s), and a stated latency is used as it is."""
+    import warnings
+
+    from pdpas_jax.app import process_drop
+
+    _, drop, base, _, _ = short
+    lat = base["summary"]["methods"]["best"]["diagnostics"]["gps_latency"]
+    assert lat["applied"] and 0.08 < lat["latency_s"] < 0.25
+    assert lat["passes"][0]["significant"] and not lat["passes"][-1]["significant"]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        r = process_drop(drop, ("best",), progress=None, gps_latency_s=0.12)
+    stated = r.summary["methods"]["best"]["diagnostics"]["gps_latency"]
+    assert stated == {"latency_s": 0.12, "applied": True, "source": "stated"}

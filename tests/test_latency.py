@@ -90,3 +90,30 @@ def test_correct_latency_moves_the_fixes_and_reruns():
     assert out == ("forward", smooth) and len(runs) >= 1
     np.testing.assert_allclose(np.asarray(moved.t), np.asarray(fixes.t) - info["latency_s"])
     np.testing.assert_allclose(runs[-1], np.asarray(moved.t))
+
+
+def test_a_stated_latency_is_used_as_it_is():
+    smooth, imu, fixes, _ = _record(0.18, seed=6)
+    runs = []
+
+    def again(f):
+        runs.append(np.asarray(f.t))
+        return "forward", smooth
+
+    out, moved, info = correct_latency(("first", smooth), fixes, again, imu, stated=0.0)
+    assert out == ("first", smooth) and moved is fixes and not runs  # 0: the stamps as they are
+    assert info == {"latency_s": 0.0, "applied": False, "source": "stated"}
+    out, moved, info = correct_latency(("first", smooth), fixes, again, imu, stated=0.11)
+    assert out == ("forward", smooth) and len(runs) == 1 and info["applied"]
+    np.testing.assert_allclose(runs[0], np.asarray(fixes.t) - 0.11)  # no estimate: 0.11 kept
+
+
+def test_cli_rejects_a_bad_latency(tmp_path, capsys):
+    from pdpas_jax.app import main
+
+    for bad in ("-0.1", "abc", "5"):
+        with pytest.raises(SystemExit) as e:
+            main(["process", str(tmp_path), "--out", str(tmp_path / "o"), "--gps-latency", bad])
+        assert e.value.code == 2
+        assert "--gps-latency" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()

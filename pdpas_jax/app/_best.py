@@ -321,7 +321,9 @@ def gate_failed(fixes, rejected) -> bool:
     return bool(offered.any() and rejected[offered].mean() > GATE_FAILURE_FRACTION)
 
 
-def _passes(log: StepLog, label: str, run, args: tuple, dec: int, *, adapt: bool, **kw):
+def _passes(
+    log: StepLog, label: str, run, args: tuple, dec: int, *, adapt: bool, latency=None, **kw
+):
     """The best method's passes of the filter and smoother ``run`` over ``args`` (the
     positional arguments of :func:`_filter_and_smooth`; ``kw``: further ones, e.g. ``extra``).
 
@@ -329,7 +331,10 @@ def _passes(log: StepLog, label: str, run, args: tuple, dec: int, *, adapt: bool
     gate reject every fix after the outage, and the filter never recovers; when most fixes are
     rejected the run is repeated without the gate (and says so in the summary). With ``adapt``,
     the receiver's noise is then scaled by the first pass's normalised innovations
-    (:func:`adapt_gps_noise`) and the run repeated with the scaled fixes.
+    (:func:`adapt_gps_noise`) and the run repeated with the scaled fixes. Flights (``adapt``)
+    first have their fixes' latency estimated and the fixes moved to their measurement times
+    (:func:`._latency.correct_latency`; ``latency``, s: a stated one instead, 0 keeps the
+    stamps).
 
     Returns:
         ``(forward, smooth, gate_lifted, noise_info)`` (``noise_info`` None without a re-run).
@@ -341,7 +346,7 @@ def _passes(log: StepLog, label: str, run, args: tuple, dec: int, *, adapt: bool
         forward, smooth = log.run(
             "best: EKF + RTS again without the gate", run, *args, gate=False, decimation=dec, **kw
         )
-    latency = None
+    latency_info = None
     if adapt:  # flights: fixes stamped by the autopilot's log lag their measurement (_latency)
 
         def again(f):
@@ -350,8 +355,8 @@ def _passes(log: StepLog, label: str, run, args: tuple, dec: int, *, adapt: bool
                 *args[4:], gate=not gate_lifted, decimation=dec, **kw,
             )  # fmt: skip
 
-        (forward, smooth), fixes0, latency = correct_latency(
-            (forward, smooth), fixes0, again, args[2]
+        (forward, smooth), fixes0, latency_info = correct_latency(
+            (forward, smooth), fixes0, again, args[2], stated=latency
         )
         args = (*args[:3], fixes0, *args[4:])
     fixes, noise_info = adapt_gps_noise(fixes0, forward.fix_updates) if adapt else (None, None)
@@ -377,7 +382,7 @@ def _passes(log: StepLog, label: str, run, args: tuple, dec: int, *, adapt: bool
             "best: process noise from withheld fixes", process_noise_scale, run_pass, fx,
             args[4], args[5],
         )
-        noise_info = {**(noise_info or {}), "process_noise": q_info, "gps_latency": latency}
+        noise_info = {**(noise_info or {}), "process_noise": q_info, "gps_latency": latency_info}
         if q > 1.0:
             forward, smooth = run_pass(fx, scale_noise(args[4], q), gate=not gate_lifted)
     return forward, smooth, gate_lifted, noise_info
@@ -393,18 +398,21 @@ def run_best(
     log: StepLog,
     *,
     sensor_track: bool = False,
+    gps_latency_s: float | None = None,
 ) -> Solution:
     """Error-state EKF (27 states: scale factors and misalignments too; multi-rate covariance)
     with GPS blending after exit, then the fixed-interval smoother (``sensor_track``: keep the
-    smoothed sensor errors of every sample, :func:`best_solution`)."""
+    smoothed sensor errors of every sample, :func:`best_solution`; ``gps_latency_s``: a
+    flight's stated fix latency, None: estimated, see :func:`_passes`)."""
     inp = best_inputs(drop, imu, ic, errors, bias_sigma, events)
     args, dec = best_args(inp)
     # Flights only for now: a campaign's batched drops (_campaign) run one pass, and a drop
     # must give the same solution alone and in a campaign.
     adapt = drop.settings.kind == "flight"
     forward, smooth, gate_lifted, noise_info = _passes(
-        log, "best: EKF forward + RTS smoother", _run_filter, args, dec, adapt=adapt
-    )
+        log, "best: EKF forward + RTS smoother", _run_filter, args, dec, adapt=adapt,
+        latency=gps_latency_s,
+    )  # fmt: skip
     run, clip_info = _run_filter, None
     extra = clipped_process_noise(drop, inp, forward, events.impact)
     if extra is not None:  # clipped IMU rows: again, with what they hide as process noise
@@ -412,12 +420,12 @@ def run_best(
         run = partial(_run_filter_extra, extra=extra)
         forward, smooth, gate_lifted, noise_info = _passes(
             log, "best: EKF + RTS again, clipped IMU rows as process noise", run, args, dec,
-            adapt=adapt,
+            adapt=adapt, latency=gps_latency_s,
         )  # fmt: skip
         # then about the lost rotation the smoother found, put back on the clipped rows
         first = (inp, args, forward, smooth, gate_lifted, noise_info)
         (inp, args, forward, smooth, gate_lifted, noise_info), clip_info["put_back_deg"] = (
-            put_back_clipped(log, clip, first, run, dec, adapt)
+            put_back_clipped(log, clip, first, run, dec, adapt, gps_latency_s)
         )
     fix_updates, outage = forward.fix_updates, None
     if drop.settings.kind == "drop":
@@ -451,7 +459,9 @@ RELINEARISE_PASSES = 5
 RELINEARISE_DONE_DEG = 0.1
 
 
-def put_back_clipped(log: StepLog, clip, first: tuple, run, dec: int, adapt: bool):
+def put_back_clipped(
+    log: StepLog, clip, first: tuple, run, dec: int, adapt: bool, latency=None
+):
     """The filter and smoother relinearised about the clipped rows' lost rotation
     (:func:`._saturation.relinearised_increments`): ``first`` and the result are ``(inp, args,
     forward, smooth, gate_lifted, noise_info)``; with the trace of the rotations the smoother
@@ -481,7 +491,7 @@ def put_back_clipped(log: StepLog, clip, first: tuple, run, dec: int, adapt: boo
         args = (*args[:2], inp.imu, *args[3:])
         state = (inp, args) + _passes(
             log, "best: EKF + RTS again, clipped rows' lost rotation put back", run, args, dec,
-            adapt=adapt,
+            adapt=adapt, latency=latency,
         )  # fmt: skip
     return kept[1], trace
 
@@ -674,14 +684,18 @@ def sigma_rpy_at(sigma: dict, k: int) -> list[float]:
     return [float(sigma[c][k]) for c in ("sigma_roll_deg", "sigma_pitch_deg", "sigma_yaw_deg")]
 
 
-def run_best_flight(drop, imu, ic, errors, bias_sigma, events, log, gaps) -> Solution:
+def run_best_flight(
+    drop, imu, ic, errors, bias_sigma, events, log, gaps, gps_latency_s=None
+) -> Solution:
     """The best method over a record with bridged IMU gaps: one filter and smoother across
     them, the bridge's measured error added as process noise over each span
-    (:func:`_flight.gap_process_noise`). Without a bridged span it is :func:`run_best`."""
+    (:func:`_flight.gap_process_noise`). Without a bridged span it is :func:`run_best`
+    (``gps_latency_s``: as there)."""
     t = np.asarray(imu.t)
     bridged = [g for g in gaps if not g.small and t[0] < g.t_end and g.t_start < t[-1]]
     if not bridged:
-        return run_best(drop, imu, ic, errors, bias_sigma, events, log)
+        return run_best(drop, imu, ic, errors, bias_sigma, events, log,
+                        gps_latency_s=gps_latency_s)  # fmt: skip
     # the bridged spans' process noise: the filter's stored program with extra process noise
     # (as for clipped IMU rows, `_run_filter_extra`)
     inp = best_inputs(drop, imu, ic, errors, bias_sigma, events)
@@ -695,6 +709,7 @@ def run_best_flight(drop, imu, ic, errors, bias_sigma, events, log, gaps) -> Sol
         args,
         dec,
         adapt=True,
+        latency=gps_latency_s,
         extra=jnp.asarray(extra),
     )
     sol = best_solution(inp, smooth, forward.fix_updates, gate_lifted)

@@ -184,6 +184,17 @@ _CAL_HELP = (
 )
 
 
+def _seconds(text: str) -> float:
+    """A latency in seconds for ``--gps-latency``: finite, 0 to 2 s."""
+    try:
+        x = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number of seconds: {text!r}") from None
+    if not 0.0 <= x <= 2.0:
+        raise argparse.ArgumentTypeError(f"must be between 0 and 2 s, got {text}")
+    return x
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="pdpas",
@@ -260,6 +271,11 @@ def _parser() -> argparse.ArgumentParser:
     proc.add_argument("--repair", action="store_true", help="repair recoverable input problems")
     proc.add_argument("--crs", default=None, metavar="EPSG:NNNN", help=_CRS_HELP)
     proc.add_argument("--calibration", default=None, metavar="UNIT.toml", help=_CAL_HELP)
+    proc.add_argument(
+        "--gps-latency", type=_seconds, default=None, metavar="S",
+        help="a flight's GPS fixes are stamped S seconds after they were measured (0: use the "
+        "stamps; default: estimated from the record)",
+    )  # fmt: skip
     proc.set_defaults(func=_cmd_process)
 
     rep = sub.add_parser("replay", help="feed a recorded drop through the real-time estimator")

@@ -176,7 +176,9 @@ def shift_fixes(fixes, lag: float):
     return fixes._replace(t=jnp.asarray(t))
 
 
-def correct_latency(first, fixes, run_again: Callable, imu) -> tuple[tuple, object, dict]:
+def correct_latency(
+    first, fixes, run_again: Callable, imu, stated: float | None = None
+) -> tuple[tuple, object, dict]:
     """The fixes moved to their measurement times and the passes run on them.
 
     Args:
@@ -184,11 +186,19 @@ def correct_latency(first, fixes, run_again: Callable, imu) -> tuple[tuple, obje
         fixes: the GpsFixes of that pass.
         run_again: ``run_again(fixes) -> (forward, smooth)``, one filter and smoother pass.
         imu: the pass's Imu (increments), sample for sample with the smoothed solution.
+        stated: a latency the user states (s; ``pdpas process --gps-latency``): the fixes are
+            moved by it and nothing is estimated; 0 keeps them as stamped. None: estimated.
 
     Returns:
         ``((forward, smooth), fixes, info)``: the last pass and its fixes (``first`` and
         ``fixes`` unchanged where no latency is significant), and what was estimated per pass.
     """
+    if stated is not None:
+        info = {"latency_s": float(stated), "applied": stated != 0.0, "source": "stated"}
+        if stated == 0.0:
+            return first, fixes, info
+        moved = shift_fixes(fixes, float(stated))
+        return run_again(moved), moved, info
     out, total, passes = first, 0.0, []
     for _ in range(MAX_PASSES):
         smooth = out[1]

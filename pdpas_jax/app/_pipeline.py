@@ -141,6 +141,7 @@ def process_drop(
     *,
     yaw0_rad: float = 0.0,
     calibration=None,
+    gps_latency_s: float | None = None,
 ) -> ProcessResult:
     """Run the processing chain on a loaded drop (see the module docstring).
 
@@ -149,7 +150,9 @@ def process_drop(
     DropError); a flight's noise model is filled from its record (:func:`_flight.flight_noise`).
     ``yaw0_rad``: a flight's first heading hypothesis (the result must not depend on it).
     ``calibration``: the drop's IMU unit, a ``UnitCalibration`` or the path of its
-    ``pdpas-unit/1`` file (``pdpas process --calibration``; what it changes: ``_unit``)."""
+    ``pdpas-unit/1`` file (``pdpas process --calibration``; what it changes: ``_unit``).
+    ``gps_latency_s``: a flight's GPS fixes' latency behind their stamps, s (``pdpas process
+    --gps-latency``; 0 keeps the stamps); None: estimated from the record (``_latency``)."""
     log = log or StepLog(progress)
     unit = as_unit(calibration)
     if unit is not None:
@@ -183,14 +186,15 @@ def process_drop(
         elif m == "best" and prep.gaps:
             solutions[m] = run_best_flight(
                 drop, prep.imu, prep.ic, prep.errors, prep.bias_sigma, prep.events, log,
-                list(prep.gaps),
-            )
+                list(prep.gaps), gps_latency_s=gps_latency_s,
+            )  # fmt: skip
         elif m == "fit":
             solutions[m] = run_fit(drop, prep, log)
         elif m == "best":
             solutions[m] = run_best(
-                drop, prep.imu, prep.ic, prep.errors, prep.bias_sigma, prep.events, log
-            )
+                drop, prep.imu, prep.ic, prep.errors, prep.bias_sigma, prep.events, log,
+                gps_latency_s=gps_latency_s,
+            )  # fmt: skip
         else:
             raise ValueError(f"unknown method {m!r}")
     return finish_drop(drop, prep, solutions, log)
@@ -429,7 +433,10 @@ def _process_and_write(args: argparse.Namespace, methods, calibration) -> Proces
         # a drop keeps today's rule: gaps are an error (or filled up to 1 s with --repair)
         drop = load_drop(args.drop, repair=args.repair)
     check_target(drop)  # a bad [target] fails here, before the processing
-    result = process_drop(drop, methods, log=log, calibration=calibration)
+    result = process_drop(
+        drop, methods, log=log, calibration=calibration,
+        gps_latency_s=getattr(args, "gps_latency", None),
+    )  # fmt: skip
     primary = args.method if not args.compare else "best"
     out = Path(args.out)
     # All or nothing: every file is written into a staging folder inside OUT and moved into
