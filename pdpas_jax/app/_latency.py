@@ -155,6 +155,7 @@ def estimate_latency(t, V, fixes) -> tuple[float, dict]:
     gain = float(rss[zero] - rss[i])
     needed = CHI2_1_999 * float(rss[i]) / max(n_eff, 1.0)
     edge = i in (0, len(rss) - 1)
+    tau = float(tau)
     info = {
         "estimate_s": tau,
         "baseline_fixes": m,
@@ -214,7 +215,8 @@ def correct_latency(
         out = run_again(shift_fixes(fixes, total))
         if abs(tau) < CONVERGED_S:
             break
-    applied = total != 0.0
+    total = float(total)
+    applied = bool(total != 0.0)
     info = {
         "latency_s": total,
         "applied": applied,
