@@ -57,6 +57,8 @@ from collections.abc import Callable
 import jax.numpy as jnp
 import numpy as np
 
+from .._core.strapdown_parallel import _qrotate  # component-wise: NumPy arrays stay on the host
+
 __all__ = ["LAG_GRID_S", "correct_latency", "estimate_latency", "imu_velocity", "latency_residuals"]
 
 #: Latencies searched, s: negative ones too (a fix stamped early), to see a clear minimum.
@@ -69,13 +71,6 @@ HIGH_PASS_S = 10.0  # s: the residuals' running mean over this span is removed
 G_N = 9.80619920  # m/s^2: normal gravity at 45 deg latitude (a constant: see imu_velocity)
 
 
-def _rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """``C(q) v`` for (N, 4) unit quaternions (scalar first) and (N, 3) vectors, on the host."""
-    w, u = q[:, :1], q[:, 1:]
-    c = np.cross(u, v)
-    return v + 2.0 * w * c + 2.0 * np.cross(u, c)
-
-
 def imu_velocity(t, q_nb, dv_b, accel_bias) -> np.ndarray:
     """``V`` of the module docstring: (N, 3) the IMU's velocity curve, NED, m/s, from 0 at the
     first sample (increments of sample k over ``(t_{k-1}, t_k]``, resolved with the attitude at
@@ -86,7 +81,7 @@ def imu_velocity(t, q_nb, dv_b, accel_bias) -> np.ndarray:
     dv = np.asarray(dv_b, np.float64) - np.asarray(accel_bias, np.float64) * dt
     q = np.asarray(q_nb, np.float64)
     inc = np.zeros_like(dv)
-    inc[1:] = _rotate(q[:-1], dv[1:])
+    inc[1:] = np.column_stack(_qrotate(tuple(q[:-1].T), tuple(dv[1:].T)))  # C_nb dv, on the host
     inc[:, 2] += G_N * dt[:, 0]
     return np.cumsum(inc, axis=0)
 
