@@ -67,7 +67,6 @@ import functools
 from typing import NamedTuple
 
 import numpy as np
-from scipy.linalg import solve_triangular
 from threadpoolctl import threadpool_limits
 
 import pdpas_jax as pj
@@ -284,7 +283,9 @@ def _likely_times(d, lag, bus2, corr2, white2, grid, memo=None):
     for bus_s, receiver_s in grid:
         K, _ = _covariances(lag, lag[-1], bus2, corr2, white2, bus_s, receiver_s, memo)
         cf = np.linalg.cholesky(K)
-        z = solve_triangular(cf, d, lower=True, check_finite=False)
+        # L z = d (at most _LIKELIHOOD_FIXES rows: NumPy's LU solve, not scipy.linalg's
+        # triangular one, whose import was 0.12 s of every pdpas process)
+        z = np.linalg.solve(cf, d)
         logliks.append(-0.5 * float(z @ z) - float(np.sum(np.log(np.diag(cf)))))
     l_max = max(logliks)
     kept = [g for g, ll in zip(grid, logliks, strict=True) if l_max - ll <= _REGION_HALF_CHI2]

@@ -6,6 +6,7 @@ row and exits with status 2; no traceback. Subcommands import their machinery la
 """
 
 import argparse
+import contextlib
 import os
 import sys
 import time
@@ -366,15 +367,41 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+#: Commands whose figures are drawn in figure workers beside the main process
+_FIGURE_WORKER_COMMANDS = ("process", "demo")
+
+
+def _figures_beside(command: str):
+    """`_figure_workers.figure_workers` for the commands that draw a drop's figures (forked
+    here, before JAX starts: they import Matplotlib and warm up while the drop is computed);
+    a no-op context for the others."""
+    if command not in _FIGURE_WORKER_COMMANDS:
+        return contextlib.nullcontext()
+    from ._figure_workers import default_count, figure_workers
+
+    return figure_workers(default_count())
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``pdpas`` console script."""
-    from .._core.errors import DropError, DropWarning
-
     parser = _parser()
     args = parser.parse_args(argv)
     if args.command is None:
         parser.print_help()
         return 0
+    try:
+        beside = _figures_beside(args.command)
+    except ValueError as e:  # a bad PDPAS_FIGURE_WORKERS
+        print(f"pdpas {args.command}: error: {e}", file=sys.stderr)
+        return EXIT_USER_ERROR
+    with beside:
+        return _run(args)
+
+
+def _run(args: argparse.Namespace) -> int:
+    """`main` after parsing: JAX's set-up, then the command."""
+    from .._core.errors import DropError, DropWarning
+
     if args.command in ("campaign", "montecarlo"):
         from ._campaign import request_cpu_devices
 

@@ -12,7 +12,7 @@ Every line is drawn from its min/max-decimated series (`pdpas_jax.app._plotting`
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -24,7 +24,7 @@ if TYPE_CHECKING:  # imported where a figure is made (see `_plotting`)
     from matplotlib.figure import Figure
 
 from .._core.earth import geodetic_to_ned
-from . import _executables
+from . import _executables, _figure_workers
 from ._analysis import QUANTITIES, SIGMA_COLUMNS
 from ._html import finite as _finite
 from ._plotting import EVENT_STYLES as _EVENTS
@@ -192,6 +192,14 @@ class _Context:
                 ktm[v] = np.gradient(ktm[p].to_numpy(dtype=np.float64), t)
             return ktm, "KTM"
         return None, ""
+
+    def __getstate__(self) -> dict:
+        # sent to a figure worker (`_figure_workers`) without the pool: it draws on its own
+        return {k: v for k, v in self.__dict__.items() if k != "figures"}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self.figures = shared_pool()
 
     def since(self, df: pd.DataFrame) -> np.ndarray:
         return df["t"].to_numpy(dtype=np.float64) - self.t0
@@ -460,45 +468,36 @@ def write_figures(
         The paths written, in reading order; their stems are keys of `CAPTIONS` (or
         ``uncertainty_<method>``).
     """
+    return draw_figure_jobs(figure_jobs(out_dir, solutions, drop, events, errors))[0]
+
+
+def figure_jobs(out_dir, solutions, drop, events, errors=None) -> list[tuple[str, tuple, float]]:
+    """`write_figures`'s figures as jobs ``(function, arguments, weight)``, in reading order:
+    each drawn by `run_figure_jobs` here or in a figure worker (`_figure_workers`); the weight
+    is the figure's number of panels (its drawing time is about proportional). What needs JAX
+    (the GPS fixes' tangent-plane position) is computed here, not in the jobs."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    with shared_pool().lock:
-        try:
-            return _draw_figures(out, solutions, drop, events, errors)
-        finally:
-            finish_saves()  # every PNG on disk before the paths are handed out
-
-
-def _draw_figures(out: Path, solutions, drop, events, errors) -> list[Path]:
     solutions = {k: v for k, v in solutions.items() if v is not None and len(v)}
     ctx = _Context(solutions, drop, dict(events))
     errors = {k: v for k, v in (errors or {}).items() if v}
-    written: list[Path | None] = []
+    jobs: list[tuple[str, tuple, float]] = []
     span = (ctx.t_start - ctx.t0, ctx.t_end - ctx.t0)
-    written.append(
-        _velocity_figure(
-            ctx, solutions, *span, "Velocity (NED) and total speed", out / "velocity.png"
-        )
-    )
+    title = "Velocity (NED) and total speed"
+    jobs.append(("velocity", (ctx, solutions, *span, title, out / "velocity.png"), 4))
     ex, acq = ctx.events.get("exit"), ctx.events.get("gps_acquired")
     if ex is not None:
         b = acq + 10.0 if acq is not None and acq > ex else ex + 40.0
-        written.append(
-            _velocity_figure(
-                ctx,
-                solutions,
-                ex - 3.0,
-                min(b, span[1]),
-                "Velocity from exit to GPS acquisition + 10 s (IMU only)",
-                out / "velocity_zoom.png",
-            )
-        )
-    written.append(_position_figure(ctx, solutions, out / "position.png"))
+        title = "Velocity from exit to GPS acquisition + 10 s (IMU only)"
+        args = (ctx, solutions, ex - 3.0, min(b, span[1]), title, out / "velocity_zoom.png")
+        jobs.append(("velocity", args, 4))
+    jobs.append(("position", (ctx, solutions, out / "position.png"), 4))
     if solutions:
-        written.append(_euler_figure(ctx, solutions, out / "euler.png"))
+        jobs.append(("euler", (ctx, solutions, out / "euler.png"), 3))
     if len(solutions) > 1:
-        written.append(_euler_figure(ctx, solutions, out / "euler_difference.png", True))
+        jobs.append(("euler", (ctx, solutions, out / "euler_difference.png", True), 3))
     if errors:
+        series = {m: {"series": e.get("series")} for m, e in errors.items()}  # what is drawn
         vel = ("vel_n_m_s", "vel_e_m_s", "vel_d_m_s", "vel_norm_m_s")
         pos = ("pos_n_m", "pos_e_m", "pos_d_m", "pos_horiz_m")
         att = ("roll_deg", "pitch_deg", "yaw_deg", "att_deg")
@@ -507,14 +506,49 @@ def _draw_figures(out: Path, solutions, drop, events, errors) -> list[Path]:
             (pos, "Position error (solution - reference)", "position_error"),
             (att, "Attitude error (solution - truth)", "attitude_error"),
         ):
-            written.append(_error_figure(ctx, errors, qs, title, out / f"{stem}.png"))
+            jobs.append(("error", (ctx, series, qs, title, out / f"{stem}.png"), 4))
     for name, df in solutions.items():
         safe = "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in name)
-        written.append(
-            _uncertainty_figure(ctx, name, df, errors.get(name), out / f"uncertainty_{safe}.png")
-        )
-    return [p for p in written if p is not None]
+        err = errors.get(name)
+        err = {"series": err.get("series")} if err else None
+        path = out / f"uncertainty_{safe}.png"
+        jobs.append(("uncertainty", (ctx, name, df, err, path), 9))
+    return jobs
 
+
+def run_figure_jobs(jobs: Sequence[tuple[str, tuple]]) -> list[Path | None]:
+    """Draw ``(function, arguments)`` jobs of `figure_jobs` one after the other on this
+    process's figure pool; every PNG is on disk when it returns. A job's path is None where it
+    drew nothing (no such quantity)."""
+    with shared_pool().lock:
+        try:
+            return [_JOBS[name](*args) for name, args in jobs]
+        finally:
+            finish_saves()  # every PNG on disk before the paths are handed out
+
+
+def draw_figure_jobs(jobs, meanwhile: Callable[[], Any] | None = None) -> tuple[list[Path], Any]:
+    """Draw ``jobs`` (`figure_jobs`) in the process's figure workers where it has them
+    (`_figure_workers.active`), else here, while ``meanwhile()`` runs (after them, here);
+    returns ``(the paths drawn, in reading order, meanwhile's value)``."""
+    meanwhile = meanwhile or (lambda: None)
+    workers = _figure_workers.active()
+    if workers is not None and len(workers):
+        paths, value = workers.draw(jobs, meanwhile)
+    else:
+        paths = run_figure_jobs([job[:2] for job in jobs])
+        value = meanwhile()
+    return [p for p in paths if p is not None], value
+
+
+#: `figure_jobs`'s function names
+_JOBS: dict[str, Callable[..., Path | None]] = {
+    "velocity": _velocity_figure,
+    "position": _position_figure,
+    "euler": _euler_figure,
+    "error": _error_figure,
+    "uncertainty": _uncertainty_figure,
+}
 
 CAPTIONS["descent_plan"] = (
     "Plan view of the descent (exit to impact) in the local tangent plane of the origin: the "
@@ -629,6 +663,28 @@ def warm_figures() -> None:
     output worker as it starts. Nothing is left on disk."""
     import tempfile
 
+    best, other, errors, events = _synthetic_drop()
+    o = (0.6, -1.2, 100.0)
+    _fixes_ned(np.full(1, o[0]), np.full(1, o[1]), np.full(1, o[2]), o)
+    with tempfile.TemporaryDirectory(prefix="pdpas-warm-") as tmp:
+        write_figures(tmp, {"paper": other, "best": best}, None, events, errors)
+        descent_plan_figure(Path(tmp) / "plan.png", best, events, None, None, (34.0, -117.0, 0.0))
+
+
+def warm_jobs(out_dir: str | Path) -> list[tuple[str, tuple, float]]:
+    """`figure_jobs` of a synthetic one-method drop (no JAX: no GPS fixes), into ``out_dir``,
+    one per layout of the pool, the largest first: what a figure worker draws while it waits
+    for its first drop (`_figure_workers`)."""
+    best, _, errors, events = _synthetic_drop()
+    jobs = figure_jobs(out_dir, {"best": best}, None, events, {"best": errors["best"]})
+    first: dict[str, tuple] = {}
+    for job in jobs:  # the layouts: velocity and error figures share one (4 panels)
+        first.setdefault("velocity" if job[0] == "error" else job[0], job)
+    return sorted(first.values(), key=lambda job: -job[2])
+
+
+def _synthetic_drop():
+    """A synthetic 62 s two-method drop: (best, other, errors, events) for the warm-ups."""
     n = 1000
     t = np.linspace(-2.0, 60.0, n)
     ramp = np.linspace(0.0, 1.0, n)
@@ -650,8 +706,4 @@ def warm_figures() -> None:
     series = pd.DataFrame({"t": t, **{q: 0.2 * np.sin(t + k) for k, q in enumerate(QUANTITIES)}})
     errors = {"paper": {"series": series}, "best": {"series": series}}
     events = {"first_motion": 0.0, "exit": 5.0, "gps_acquired": 20.0, "impact": 58.0}
-    o = (0.6, -1.2, 100.0)
-    _fixes_ned(np.full(1, o[0]), np.full(1, o[1]), np.full(1, o[2]), o)
-    with tempfile.TemporaryDirectory(prefix="pdpas-warm-") as tmp:
-        write_figures(tmp, {"paper": other, "best": best}, None, events, errors)
-        descent_plan_figure(Path(tmp) / "plan.png", best, events, None, None, (34.0, -117.0, 0.0))
+    return best, other, errors, events

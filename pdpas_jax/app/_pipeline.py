@@ -66,7 +66,7 @@ from ._best import (
     run_best_flight,
 )
 from ._cache import cache_folder
-from ._figures import write_figures
+from ._figures import draw_figure_jobs, figure_jobs
 from ._fit import run_fit
 from ._flight import flight_noise, gap_mask
 from ._geojson import track_geojson
@@ -384,12 +384,19 @@ def _write_outputs(result, out_dir, primary, log, crs) -> Path:
     out_dir.mkdir(parents=True, exist_ok=True)
     # The figures show errors against the best reference present: truth, else KTM.
     best_ref = {m: by_ref.get("truth") or by_ref.get("ktm") for m, by_ref in result.errors.items()}
-    figures = log.run("figures", write_figures, out_dir, rel, drop, ev, best_ref)
     summary = dict(result.summary)
     summary["primary_method"] = primary
-    summary["steps"] = log.steps
+    summary["steps"] = log.steps  # the list itself: the steps logged below are in it
 
-    frame, summary, range_figures, _ = write_range_outputs(out_dir, result, primary, summary, crs)
+    # The figures are drawn in the figure workers where the command forked them
+    # (`_figure_workers`), while the range outputs (projected coordinates, track.kml, the
+    # plan view) are written here; else here, one after the other.
+    jobs = figure_jobs(out_dir, rel, drop, ev, best_ref)
+    figures, ranged = log.run(
+        "figures and range outputs", draw_figure_jobs, jobs,
+        lambda: write_range_outputs(out_dir, result, primary, summary, crs),
+    )  # fmt: skip
+    frame, summary, range_figures, _ = ranged
     report = write_report(out_dir, summary, [*range_figures, *figures], result.errors)
     summary["report"] = str(report)
     others = {f"trajectory_{m}.csv": f for m, f in result.frames.items() if m != primary}
@@ -399,7 +406,6 @@ def _write_outputs(result, out_dir, primary, log, crs) -> Path:
 
 def process_command(args: argparse.Namespace) -> int:
     """``pdpas process DROP --out OUT [--method best|paper] [--compare]``."""
-
     check_memory(args.drop, methods=3 if args.compare else 1, what="this drop")
     t0 = time.perf_counter()
     print(f"pdpas process {args.drop}")
