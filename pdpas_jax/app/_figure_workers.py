@@ -129,6 +129,13 @@ def _worker_main(conn) -> None:
         conn.close()
 
 
+def _send(conn, batch, error: list) -> None:
+    try:
+        conn.send(batch)
+    except (OSError, ValueError) as e:
+        error.append(e)
+
+
 def _failed(reason: str, jobs: list) -> None:
     warnings.warn(
         f"a figure worker failed ({reason}); its {len(jobs)} figures are drawn here",
@@ -175,25 +182,33 @@ class FigureWorkers:
         for idx in shares:
             idx.sort()  # each process draws its figures in reading order
         here = shares[n]
-        sent: list[tuple[int, list[int]]] = []
+        # Each share is sent by a thread: a drop's tables are megabytes, more than a pipe
+        # holds, and a worker still drawing its warm-up reads them only after it (sent from
+        # here, the command waited for it: 0.4 s of a short drop).
+        senders: list[tuple[int, list[int], threading.Thread, list]] = []
         for k, idx in enumerate(shares[:n]):
             if not idx:
                 continue
-            try:
-                self._used.add(k)
-                self._workers[k][1].send([jobs[i][:2] for i in idx])
-                sent.append((k, idx))
-            except (OSError, ValueError) as e:
-                _failed(f"it could not be sent its figures ({e!r})", idx)
-                here.extend(idx)
+            self._used.add(k)
+            error: list = []
+            t = threading.Thread(
+                target=_send, args=(self._workers[k][1], [jobs[i][:2] for i in idx], error),
+                name="pdpas-figures-send", daemon=True,
+            )  # fmt: skip
+            t.start()
+            senders.append((k, idx, t, error))
         value = meanwhile()
         paths: list[Any] = [None] * len(jobs)
         if here:
-            here.sort()
             for i, p in zip(here, run_figure_jobs([jobs[i][:2] for i in here]), strict=True):
                 paths[i] = p
         failed: list[int] = []
-        for k, idx in sent:
+        for k, idx, t, error in senders:
+            t.join()
+            if error:
+                _failed(f"it could not be sent its figures ({error[0]!r})", idx)
+                failed.extend(idx)
+                continue
             reason = None
             try:
                 status, answer = self._workers[k][1].recv()
