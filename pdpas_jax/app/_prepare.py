@@ -176,6 +176,31 @@ def flight_events(drop: Drop, t_imu: np.ndarray) -> Events:
     )
 
 
+def flight_start_state(drop: Drop, imu: Imu, log: StepLog, yaw0_rad: float = 0.0):
+    """A flight's start at ``imu.t[0]``, shared by :func:`prepare_flight` and the real-time
+    estimator (``RealtimeEstimator.from_drop``): the heading found in flight
+    (:func:`_flight.heading_start`; ``imu`` and ``drop.gps`` may end where the heading is
+    known, the real-time estimator knows nothing later), position and velocity from GPS, the
+    biases of a motionless span at the start (:func:`_flight.flight_biases`).
+
+    Returns ``(HeadingStart, InitialConditions, SensorErrors, bias sigmas, bias report)``."""
+    s = drop.settings
+    start = log.run("heading from the yaw bank (flight)", heading_start, drop, imu, yaw0_rad)
+    state, sigma = flight_initial_state(drop, start)
+    ic = InitialConditions(state, sigma, start.source)
+    noise = {
+        k: getattr(s, k) if getattr(s, k) is not None else d
+        for k, d in CONSUMER_MEMS_DEFAULT.as_imu_settings().items()
+    }
+    turn_on = turn_on_priors(
+        drop,
+        np.deg2rad(noise["gyro_bias_instability_deg_h"]) / 3600.0,
+        noise["accel_bias_instability_mg"] * 9.80665e-3,
+    )
+    errors, bias_sigma, info = flight_biases(imu, start, float(state.lat_rad), noise, turn_on)
+    return start, ic, errors, bias_sigma, info
+
+
 def prepare_flight(
     drop: Drop, log: StepLog, *, yaw0_rad: float = 0.0, calibration=None
 ) -> Prepared:
@@ -191,19 +216,7 @@ def prepare_flight(
     imu = slice_imu(imu_all, float(s.first_motion))
     t = np.asarray(imu.t)
     events = flight_events(drop, t)
-    start = log.run("heading from the yaw bank (flight)", heading_start, drop, imu, yaw0_rad)
-    state, sigma = flight_initial_state(drop, start)
-    ic = InitialConditions(state, sigma, start.source)
-    noise = {
-        k: getattr(s, k) if getattr(s, k) is not None else d
-        for k, d in CONSUMER_MEMS_DEFAULT.as_imu_settings().items()
-    }
-    turn_on = turn_on_priors(
-        drop,
-        np.deg2rad(noise["gyro_bias_instability_deg_h"]) / 3600.0,
-        noise["accel_bias_instability_mg"] * 9.80665e-3,
-    )
-    errors, bias_sigma, info = flight_biases(imu, start, float(state.lat_rad), noise, turn_on)
+    start, ic, errors, bias_sigma, info = flight_start_state(drop, imu, log, yaw0_rad)
     flight = {
         "alignment": {
             "source": start.source,

@@ -30,6 +30,7 @@ XLA call, its output (one row per sample) copied back once.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from typing import NamedTuple
@@ -41,13 +42,15 @@ import numpy as np
 from .._core.earth import geodetic_to_ned
 from .._core.state import Imu, NavState
 from .._data.fixes import fixes_from_drop, imu_from_drop, origin_of
+from .._estimation.error_dynamics import ATT, VEL
 from .._estimation.events import specific_force_g
 from .._estimation.gps import GpsFixes, sigma3
 from .._estimation.step import FilterOutput, FilterState
 from .._estimation.streaming import ImuChunk, filter_init, filter_step
 from ._best import filter_initial_covariance
-from ._prepare import start_state
-from ._records import PRE_ROLL_S
+from ._flight import ALIGN_HOLD_S, flight_noise, gap_growth, heading_start
+from ._prepare import flight_start_state, start_state
+from ._records import PRE_ROLL_S, slice_imu
 from ._sensor_model import noise_spec
 from ._steps import StepLog
 
@@ -56,6 +59,9 @@ EXIT_LEVEL = 0.85  # |f| below this fraction of its pre-motion level: the load l
 EXIT_WINDOW_S = 0.05  # trailing mean of |f| (the event detector smooths over 50 ms)
 GPS_AFTER_EXIT_S = 0.5  # payload fixes are used from this long after the detected exit
 MAX_GPS_RATE_HZ = 10.0  # the fix capacity of a chunk is sized for this rate
+# IMU samples a drop needs before its start to start from its aircraft phase; a record with
+# fewer starts in motion and is started as a flight is
+MIN_SAMPLES_BEFORE_START = 10
 
 _TRACES = {"filter_step": 0}
 
@@ -139,6 +145,7 @@ class RealtimeEstimator:
         origin: tuple[float, float, float] | None = None,
         f_level_g: float = 1.0,
         gps_from: float | None = None,
+        gaps=(),
     ):
         if chunk_len < 1 or max_fixes < 1:
             raise ValueError(f"chunk_len and max_fixes must be >= 1: {chunk_len}, {max_fixes}")
@@ -165,6 +172,11 @@ class RealtimeEstimator:
         self._fix_sigmas: list[float] = []  # stated sigma of each applied fix (the floor)
         self._last_fix_t = -math.inf
         self.late_fixes = 0
+        # bridged IMU spans ahead: (time of the last real sample before, (15,) variance)
+        self._gaps = sorted((float(t), np.asarray(v, np.float64)) for t, v in gaps)
+        self.gaps_inflated = 0
+        self.kind = "drop"
+        self.ready_t = float(initial.t)  # when a live run has its first output
 
     # ------------------------------------------------------------------ construction
 
@@ -175,19 +187,29 @@ class RealtimeEstimator:
         chunk_s: float = 1.0,
         max_gps_rate_hz: float = MAX_GPS_RATE_HZ,
         progress=None,
+        gaps=(),
     ) -> RealtimeEstimator:
         """Initialise from a drop's data up to first motion (the pipeline's IC functions).
 
         The state starts at the last IMU sample at or before ``first_motion - PRE_ROLL_S``,
         as :func:`pdpas_jax.app.process_drop` starts its filter; the IMU and GPS used to
         build it end there (the rigging offset without a stationary span uses the bus and
-        tilt record's unaccelerated spans, which may lie later).
+        tilt record's unaccelerated spans, which may lie later). A flight (``kind =
+        "flight"``), or a record with no aircraft phase before its first motion (fewer than
+        ``MIN_SAMPLES_BEFORE_START`` samples), starts as :func:`_from_flight` says.
+
+        ``gaps``: the record's bridged IMU spans (:func:`pdpas_jax._data.gaps.bridge_gaps` of
+        a logger's dropouts): the covariance grows by each span's measured bridge error
+        (:func:`gap_variance`) as the state reaches it.
         """
         s = drop.settings
         imu_all = imu_from_drop(drop)
         t_all = np.asarray(imu_all.t)
         t_start = max(float(t_all[0]), s.first_motion - PRE_ROLL_S)
         k0 = max(int(np.searchsorted(t_all, t_start, side="left")), 0)
+        if s.kind == "flight" or k0 < MIN_SAMPLES_BEFORE_START:
+            # a flight, or a record that starts in motion (no aircraft phase to start from)
+            return cls._from_flight(drop, chunk_s, max_gps_rate_hz, progress, gaps)
         t0 = float(t_all[k0])
         known = jax.tree.map(lambda x: x[: k0 + 1], imu_all)  # the data before the start
         log = StepLog(progress)
@@ -217,9 +239,65 @@ class RealtimeEstimator:
             max_fixes=max_fixes,
             origin=origin_of(drop),
             f_level_g=f_level,
+            gaps=gap_variances(gaps),
         )
         est.initial_conditions = ic
         est.start_index = k0
+        return est
+
+    @classmethod
+    def _from_flight(cls, drop, chunk_s, max_gps_rate_hz, progress, gaps) -> RealtimeEstimator:
+        """A flight's estimator: GPS used from the start (no aircraft phase, no exit), the
+        start processing takes (:func:`_prepare.flight_start_state`: the heading found in
+        flight by the yaw bank, carried back to the record's first sample by the gyros), the
+        noise model filled from the record (:func:`_flight.flight_noise`).
+
+        Causal: the heading is known once the bank has held it for ``ALIGN_HOLD_S``; a live
+        estimator buffers its samples until then (:attr:`ready_t`) and starts from the first
+        one. That time is found on the record, then the start (heading, biases, noise model)
+        is computed again from the IMU and fixes up to it only: the bank is a forward filter
+        whose state at a time depends on the samples before it alone, so nothing later is
+        used. Where the bank never holds the heading, the record's smallest heading sigma is
+        used and :attr:`ready_t` is the record's end (no live run would have aligned)."""
+        s = drop.settings
+        imu_all = jax.tree.map(np.asarray, imu_from_drop(drop))
+        t_all = imu_all.t
+        t0 = max(float(t_all[0]), float(s.first_motion))
+        k0 = int(np.searchsorted(t_all, t0, side="left"))
+        t0 = float(t_all[k0])
+        whole = heading_start(drop, slice_imu(imu_all, t0))
+        ready = float(t_all[-1])
+        if whole.converged and whole.t_known is not None:
+            ready = min(whole.t_known + ALIGN_HOLD_S, ready)
+        known = slice_imu(imu_all, t0, ready)
+        gps = drop.gps[drop.gps["t"] <= ready].reset_index(drop=True)
+        known_drop = dataclasses.replace(drop, gps=gps)
+        log = StepLog(progress)
+        known_drop, _ = flight_noise(known_drop, known)
+        _, ic, errors, bias_sigma, _ = flight_start_state(known_drop, known, log)
+        noise, _ = noise_spec(known_drop)
+        cov0 = filter_initial_covariance(ic, bias_sigma)
+        rate = 1.0 / float(np.median(np.diff(t_all)))
+        const = errors._replace(
+            gyro_bias=jnp.asarray(errors.gyro_bias, jnp.float64),
+            accel_bias=jnp.asarray(errors.accel_bias, jnp.float64),
+        )
+        est = cls(
+            ic.state._replace(t=jnp.float64(t0)),
+            cov0,
+            noise,
+            jnp.asarray(s.gps_lever_arm_m, jnp.float64),
+            const,
+            chunk_len=max(1, int(round(chunk_s * rate))),
+            max_fixes=int(math.ceil(chunk_s * max_gps_rate_hz)) + 2,
+            origin=origin_of(drop),
+            gps_from=-math.inf,
+            gaps=gap_variances(gaps),
+        )
+        est.initial_conditions = ic
+        est.start_index = k0
+        est.kind = "flight"
+        est.ready_t = ready
         return est
 
     @property
@@ -284,15 +362,33 @@ class RealtimeEstimator:
             )
         fixes = self._collect_fixes(gps_chunk)
         pieces = []
-        for a in range(0, t.size, self.chunk_len):
+        a = 0
+        while a < t.size:
+            self._inflate_gaps()
             b = min(a + self.chunk_len, t.size)
+            if self._gaps:  # a piece ends at the last real sample before a bridged span
+                cut = int(np.searchsorted(t, self._gaps[0][0] - 1e-9, side="left")) + 1
+                if a < cut < b:
+                    b = cut
             self._detect_exit(t[a:b], dv[a:b])
             sel = (fixes.t > self._t) & (fixes.t <= t[b - 1]) & (fixes.t > self._gps_start())
             pieces.append(self._run(t[a:b], dth[a:b], dv[a:b], _take(fixes, sel)))
+            a = b
+        self._inflate_gaps()
         hold = fixes.t > t[-1]
         self._pending = _take(fixes, hold) if hold.any() else None
         rows = jax.tree.map(lambda *xs: np.concatenate(xs), *pieces)
         return self._output(rows, time.perf_counter() - t_wall)
+
+    def _inflate_gaps(self) -> None:
+        """Grow the covariance by every bridged span the state has reached (its last real
+        sample before the span is processed): the unknown motion inside the span enters as a
+        random walk of the bridge's measured error, propagated by the filter across it."""
+        while self._gaps and self._gaps[0][0] <= self._t + 1e-9:
+            _, var = self._gaps.pop(0)
+            cov = self._state.cov + jnp.diag(jnp.asarray(var))
+            self._state = self._state._replace(cov=cov)
+            self.gaps_inflated += 1
 
     def _collect_fixes(self, gps_chunk: GpsFixes | None) -> GpsFixes:
         parts = [p for p in (self._pending, gps_chunk) if p is not None]
@@ -361,6 +457,21 @@ class RealtimeEstimator:
 
 
 # ----------------------------------------------------------------------------- host helpers
+
+
+def gap_variances(gaps) -> list[tuple[float, np.ndarray]]:
+    """``(t_start, (15,) variance)`` of each bridged IMU span that is not small: the totals
+    of the batch filter's extra process noise over it (:func:`_flight.gap_process_noise`),
+    the bridge's attitude error (tilt and yaw) and velocity-increment error."""
+    out = []
+    for g in gaps:
+        if g.small or g.length_s <= 0:
+            continue
+        var = np.zeros(15)
+        var[ATT] = np.asarray(gap_growth(g)["att_rad"]) ** 2
+        var[VEL] = float(np.max(g.sigma_dv_m_s)) ** 2
+        out.append((float(g.t_start), var))
+    return out
 
 
 def _as_fixes(g: GpsFixes) -> GpsFixes:
@@ -461,6 +572,8 @@ def errors_against_truth(est: RealtimeEstimator, outs: list[RealtimeOutput], tru
     applied = rows.updates.applied[:, 0]
     last_fix = np.maximum.accumulate(np.where(applied, t, -np.inf))
     exit_t = est.exit_t if est.exit_t is not None else math.inf
+    if est.kind == "flight":
+        exit_t = -math.inf  # no aircraft phase
     phase = np.where(t <= exit_t, "aircraft", np.where(t - last_fix > 1.5, "coasting", "gps"))
     out = {}
     for name in ("aircraft", "coasting", "gps", "all"):
@@ -483,18 +596,40 @@ def errors_against_truth(est: RealtimeEstimator, outs: list[RealtimeOutput], tru
 
 def replay_command(args) -> int:
     """``pdpas replay DROP [--chunk-s 1.0] [--realtime]``."""
+    from .._data.gaps import bridge_gaps
     from .._data.io import load_drop
+    from ._prepare import bridge_gaps_spans
 
-    drop = load_drop(args.drop, repair=args.repair)
+    # As `pdpas process`: a flight's logger dropouts (a recording's gaps, not the live feed's)
+    # are bridged up to 10 s (longer: an error naming the row); a drop keeps its rule (gaps
+    # are an error, or filled up to 1 s with --repair).
+    drop = load_drop(args.drop, repair=args.repair, allow_gaps=True)
+    if drop.settings.kind == "drop" and len(bridge_gaps_spans(drop)):
+        drop = load_drop(args.drop, repair=args.repair)
+    drop, gaps = bridge_gaps(drop)
     print(f"pdpas replay {args.drop}: chunks of {args.chunk_s:g} s", flush=True)
+    bridged = [g for g in gaps if not g.small]
+    if bridged:
+        print(
+            f"  {len(bridged)} IMU dropouts bridged ({sum(g.length_s for g in bridged):.2f} s in "
+            "all): the covariance grows by each bridge's error",
+            flush=True,
+        )
     t0 = time.perf_counter()
-    est = RealtimeEstimator.from_drop(drop, chunk_s=args.chunk_s)
+    est = RealtimeEstimator.from_drop(drop, chunk_s=args.chunk_s, gaps=gaps)
     print(
         f"  initialised at t = {est.state_t:.3f} s from {est.initial_conditions.source} "
         f"in {time.perf_counter() - t0:.2f} s ({est.chunk_len} samples, "
         f"{est.max_fixes} fixes per step)",
         flush=True,
     )
+    if est.kind == "flight":
+        print(
+            f"  flight: GPS from the start; the heading known at t = {est.ready_t:.2f} s "
+            f"({est.ready_t - est.state_t:.1f} s of samples buffered until then, as a live run "
+            "would)",
+            flush=True,
+        )
     imu, gps = replay_inputs(drop, est)
     outs = replay(est, imu, gps, realtime=args.realtime)
     if not outs:
@@ -502,8 +637,10 @@ def replay_command(args) -> int:
         return 0
     lat = latency_table(outs, args.chunk_s)
     last = outs[-1]
+    exit_t = est.exit_t if est.exit_t is None else round(est.exit_t, 3)
+    exit_s = "" if est.kind == "flight" else f"exit detected at {exit_t} s; "
     print(
-        f"  exit detected at {est.exit_t if est.exit_t is None else round(est.exit_t, 3)} s; "
+        f"  {exit_s}"
         f"{sum(o.fixes_applied for o in outs)} fixes applied, "
         f"{sum(o.fixes_rejected for o in outs)} rejected, {est.late_fixes} late; "
         f"compilations: {compilations()}"
