@@ -40,6 +40,7 @@ def _rows(outs):
 @pytest.fixture(scope="module")
 def drops():
     runs = []
+    traced_before = compilations()  # other tests of this process may have traced other lengths
     for seed in SEEDS:
         sim = simulate_drop(
             "cds", "tactical", seed=seed, duration="short", jamming=[JAM_AFTER_EXIT_S]
@@ -47,7 +48,7 @@ def drops():
         est = RealtimeEstimator.from_drop(sim.drop, chunk_s=1.0)
         imu, gps = replay_inputs(sim.drop, est)
         outs = replay(est, imu, gps)
-        runs.append(dict(sim=sim, est=est, imu=imu, gps=gps, outs=outs))
+        runs.append(dict(sim=sim, est=est, imu=imu, gps=gps, outs=outs, traced=traced_before))
     return runs
 
 
@@ -150,8 +151,9 @@ def test_irregular_packets_equal_regular_chunks(drops):
 
 
 def test_compiles_once(drops):
-    # Two drops and the irregular packets: one compilation for every step of this chunk length.
-    assert compilations() == 1
+    # Two drops and the irregular packets: one compilation for every step of this chunk length
+    # (none where an earlier test of the process traced it already).
+    assert compilations() - drops[0]["traced"] <= 1
     lat = latency_table(drops[0]["outs"], 1.0)
     assert lat["chunks"] > 50 and lat["median_s"] < lat["first_chunk_s"]
 

@@ -200,7 +200,7 @@ class RealtimeEstimator:
 
         ``gaps``: the record's bridged IMU spans (:func:`pdpas_jax._data.gaps.bridge_gaps` of
         a logger's dropouts): the covariance grows by each span's measured bridge error
-        (:func:`gap_variance`) as the state reaches it.
+        (:func:`gap_variances`) as the state reaches it.
         """
         s = drop.settings
         imu_all = imu_from_drop(drop)
@@ -222,24 +222,32 @@ class RealtimeEstimator:
             np.asarray(known.t) < s.first_motion - 1.0
         )
         f_level = float(np.median(f_g[before])) if before.any() else 1.0
+        return cls._built(
+            drop, ic, errors, cov0, noise, t_all, k0, chunk_s, max_gps_rate_hz, gaps,
+            f_level_g=f_level,
+        )  # fmt: skip
+
+    @classmethod
+    def _built(
+        cls, drop, ic, errors, cov0, noise, t_all, k0, chunk_s, max_gps_rate_hz, gaps, **kw
+    ) -> RealtimeEstimator:
+        """The estimator from its start at ``t_all[k0]`` (``kw``: `__init__`'s)."""
         rate = 1.0 / float(np.median(np.diff(t_all)))
-        chunk_len = max(1, int(round(chunk_s * rate)))
-        max_fixes = int(math.ceil(chunk_s * max_gps_rate_hz)) + 2
         const = errors._replace(
             gyro_bias=jnp.asarray(errors.gyro_bias, jnp.float64),
             accel_bias=jnp.asarray(errors.accel_bias, jnp.float64),
         )
         est = cls(
-            ic.state._replace(t=jnp.float64(t0)),
+            ic.state._replace(t=jnp.float64(t_all[k0])),
             cov0,
             noise,
-            jnp.asarray(s.gps_lever_arm_m, jnp.float64),
+            jnp.asarray(drop.settings.gps_lever_arm_m, jnp.float64),
             const,
-            chunk_len=chunk_len,
-            max_fixes=max_fixes,
+            chunk_len=max(1, int(round(chunk_s * rate))),
+            max_fixes=int(math.ceil(chunk_s * max_gps_rate_hz)) + 2,
             origin=origin_of(drop),
-            f_level_g=f_level,
             gaps=gap_variances(gaps),
+            **kw,
         )
         est.initial_conditions = ic
         est.start_index = k0
@@ -277,25 +285,10 @@ class RealtimeEstimator:
         _, ic, errors, bias_sigma, _ = flight_start_state(known_drop, known, log)
         noise, _ = noise_spec(known_drop)
         cov0 = filter_initial_covariance(ic, bias_sigma)
-        rate = 1.0 / float(np.median(np.diff(t_all)))
-        const = errors._replace(
-            gyro_bias=jnp.asarray(errors.gyro_bias, jnp.float64),
-            accel_bias=jnp.asarray(errors.accel_bias, jnp.float64),
-        )
-        est = cls(
-            ic.state._replace(t=jnp.float64(t0)),
-            cov0,
-            noise,
-            jnp.asarray(s.gps_lever_arm_m, jnp.float64),
-            const,
-            chunk_len=max(1, int(round(chunk_s * rate))),
-            max_fixes=int(math.ceil(chunk_s * max_gps_rate_hz)) + 2,
-            origin=origin_of(drop),
+        est = cls._built(
+            drop, ic, errors, cov0, noise, t_all, k0, chunk_s, max_gps_rate_hz, gaps,
             gps_from=-math.inf,
-            gaps=gap_variances(gaps),
-        )
-        est.initial_conditions = ic
-        est.start_index = k0
+        )  # fmt: skip
         est.kind = "flight"
         est.ready_t = ready
         return est
