@@ -177,6 +177,7 @@ class RealtimeEstimator:
         self.gaps_inflated = 0
         self.kind = "drop"
         self.ready_t = float(initial.t)  # when a live run has its first output
+        self.heading_held = True  # a flight's yaw bank held its heading (False: never did)
 
     # ------------------------------------------------------------------ construction
 
@@ -291,6 +292,7 @@ class RealtimeEstimator:
         )  # fmt: skip
         est.kind = "flight"
         est.ready_t = ready
+        est.heading_held = bool(whole.converged)
         return est
 
     @property
@@ -616,11 +618,17 @@ def replay_command(args) -> int:
         f"{est.max_fixes} fixes per step)",
         flush=True,
     )
-    if est.kind == "flight":
+    if est.kind == "flight" and est.heading_held:
         print(
             f"  flight: GPS from the start; the heading known at t = {est.ready_t:.2f} s "
             f"({est.ready_t - est.state_t:.1f} s of samples buffered until then, as a live run "
             "would)",
+            flush=True,
+        )
+    elif est.kind == "flight":
+        print(
+            "  flight: GPS from the start; the yaw bank never held the heading: its smallest "
+            "sigma over the whole record is used (no live run would have aligned)",
             flush=True,
         )
     imu, gps = replay_inputs(drop, est)
