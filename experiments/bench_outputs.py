@@ -12,12 +12,15 @@ Each drop's outputs are written ``REPEATS`` times into a fresh folder after one 
 (the first write includes Matplotlib's import, font cache and the first figure of each layout);
 the targets are the medians. The first write is also timed in a fresh process of its own (what
 one ``pdpas process`` pays: the result unpickled, then one write; reported as "fresh process").
-The campaign's ``--outputs minimal`` (`pdpas_jax.app._campaign.write_minimal_outputs`: the
-contract's files only) is timed the same way. Both the wall time and the CPU time of the
-process (``time.process_time``, all its threads) are recorded: on a shared machine the wall
-time also measures the other load, the CPU time far less (the writing is single-threaded, so on
-an idle core the two agree); the load average is recorded. The ``figures`` step (logged by
-`write_outputs`) and the sizes of the written files are recorded.
+It is timed once more in a fresh process with the figure worker ``pdpas process`` forks as it
+starts (``_figure_workers``: forked 1 s before the write, the time the command's load and filter
+give it), the worker's CPU counted apart. The campaign's ``--outputs minimal``
+(`pdpas_jax.app._campaign.write_minimal_outputs`: the contract's files only) is timed the same
+way. Both the wall time and the CPU time of the process (``time.process_time``, all its
+threads) are recorded: on a shared machine the wall time also measures the other load, the CPU
+time far less (the writing is single-threaded, so on an idle core the two agree); the load
+average is recorded. The ``figures and range outputs`` step (logged by `write_outputs`) and the
+sizes of the written files are recorded.
 
 Run: ``nice -n 5 python experiments/bench_outputs.py [--label NAME]`` (writes
 ``experiments/results/bench_outputs.json``, or ``bench_outputs_NAME.json``). With
@@ -91,21 +94,48 @@ def _write(result, out: Path, outputs: str) -> tuple[float, float, float]:
     else:
         write_minimal_outputs(result, out, "best")
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-    return wall, cpu, next((s["seconds"] for s in log.steps if s["step"] == "figures"), 0.0)
+    steps = ("figures", "figures and range outputs")  # the step's name before and now
+    return wall, cpu, next((s["seconds"] for s in log.steps if s["step"] in steps), 0.0)
 
 
-def fresh_process(name: str, outputs: str, warm: bool = False) -> dict:
+def fresh_process(name: str, outputs: str, warm: bool | str = False) -> dict:
     """One write in a new Python process (``--child``): what one ``pdpas process`` pays;
     ``warm``: after `warm_figures` (timed apart), what it pays when the figures were warmed
-    while the drop computed."""
-    cmd = [sys.executable, __file__, "--child", name, outputs, "warm" if warm else "cold"]
+    while the drop computed; ``"worker"``: with the figure worker `pdpas process` forks as it
+    starts (`_figure_workers`), forked `WORKER_HEAD_S` before the write (the time a warm
+    ``pdpas process`` of the short drop takes from its start to the figures: import, load,
+    filter), its CPU counted apart."""
+    mode = warm if isinstance(warm, str) else ("warm" if warm else "cold")
+    cmd = [sys.executable, __file__, "--child", name, outputs, mode]
     line = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout.splitlines()[-1]
     return json.loads(line)
 
 
+#: s from the figure worker's fork to the write (bench_cli: a warm pdpas process of the short
+#: CDS drop reaches its figures ~1.0 s after the fork: the rest of the imports, the load, the
+#: initial conditions and the filter)
+WORKER_HEAD_S = 1.0
+
+
 def _child(name: str, outputs: str, warm: str) -> None:
+    if warm == "worker":
+        import resource
+
+        from pdpas_jax.app import _figure_workers
+
+        t_fork = time.perf_counter()
+        assert _figure_workers.start(1) is not None, "no figure worker forked"
     result = processed(name)
     row = {}
+    if warm == "worker":
+        time.sleep(max(0.0, WORKER_HEAD_S - (time.perf_counter() - t_fork)))
+        with tempfile.TemporaryDirectory() as tmp:
+            wall, cpu, fig = _write(result, Path(tmp) / "out", outputs)
+        _figure_workers.stop()  # the worker ended and reaped: its CPU is in RUSAGE_CHILDREN
+        ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+        row = {"worker_cpu_s": ru.ru_utime + ru.ru_stime}
+        print(json.dumps({"wall_s": wall, "cpu_s": cpu, "figures_s": fig, **row}))
+        return
     if warm == "warm":
         from pdpas_jax.app import warm_figures
 
@@ -215,6 +245,21 @@ def time_writes(name: str, result) -> dict:
                     "warm_figures_cpu_s": warmed["warm_cpu_s"],
                 }
             )
+            worker = fresh_process(name, outputs, warm="worker")
+            print(
+                f"  {name} {outputs}: fresh process with the figure worker: {worker['wall_s']:.2f}"
+                f" s (CPU {worker['cpu_s']:.2f} here, {worker['worker_cpu_s']:.2f} in the "
+                "worker, its warm-up included)",
+                flush=True,
+            )
+            row.update(
+                {
+                    "worker_fresh_process_s": worker["wall_s"],
+                    "worker_fresh_process_cpu_s": worker["cpu_s"],
+                    "worker_cpu_s": worker["worker_cpu_s"],
+                    "worker_figures_s": worker["figures_s"],
+                }
+            )
     return row
 
 
@@ -251,6 +296,8 @@ def main() -> None:
             target(f"{warmed}, CPU", r["warmed_fresh_process_cpu_s"], TARGET_S, "s", True)
         )
         targets.append(target(f"{warmed}, wall", r["warmed_fresh_process_s"], TARGET_S, "s", True))
+        worker = f"{what}, fresh process with the figure worker (as pdpas process)"
+        targets.append(target(f"{worker}, wall", r["worker_fresh_process_s"], TARGET_S, "s", True))
     script = __file__ if not args.label else f"bench_outputs_{args.label}.py"
     write_results(
         script,
