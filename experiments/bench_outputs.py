@@ -121,21 +121,22 @@ def _child(name: str, outputs: str, warm: str) -> None:
     if warm == "worker":
         import resource
 
-        from pdpas_jax.app import _figure_workers
+        from pdpas_jax.app import figure_workers
 
         t_fork = time.perf_counter()
-        assert _figure_workers.start(1) is not None, "no figure worker forked"
-    result = processed(name)
-    row = {}
-    if warm == "worker":
-        time.sleep(max(0.0, WORKER_HEAD_S - (time.perf_counter() - t_fork)))
-        with tempfile.TemporaryDirectory() as tmp:
-            wall, cpu, fig = _write(result, Path(tmp) / "out", outputs)
-        _figure_workers.stop()  # the worker ended and reaped: its CPU is in RUSAGE_CHILDREN
+        with figure_workers(1) as workers:  # forked before JAX starts, as pdpas does
+            assert workers is not None, "no figure worker forked"
+            result = processed(name)
+            time.sleep(max(0.0, WORKER_HEAD_S - (time.perf_counter() - t_fork)))
+            with tempfile.TemporaryDirectory() as tmp:
+                wall, cpu, fig = _write(result, Path(tmp) / "out", outputs)
+        # the worker has ended and been reaped: its CPU is in RUSAGE_CHILDREN
         ru = resource.getrusage(resource.RUSAGE_CHILDREN)
         row = {"worker_cpu_s": ru.ru_utime + ru.ru_stime}
         print(json.dumps({"wall_s": wall, "cpu_s": cpu, "figures_s": fig, **row}))
         return
+    result = processed(name)
+    row = {}
     if warm == "warm":
         from pdpas_jax.app import warm_figures
 

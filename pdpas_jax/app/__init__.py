@@ -28,6 +28,7 @@ _NAMES: dict[str, tuple[str, str]] = {
     "resolve_target": ("_coords", "resolve_target"),
     "utm_crs": ("_coords", "utm_crs"),
     "warm_figures": ("_figures", "warm_figures"),
+    "figure_workers": ("_figure_workers", "figure_workers"),
     "impact_point": ("_impact", "impact_point"),
     "impact_statistics": ("_impact", "impact_statistics"),
     "InitialConditions": ("_initial", "InitialConditions"),
