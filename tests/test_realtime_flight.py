@@ -133,3 +133,46 @@ def test_navego_flight_against_truth():
     # the fixes' stated sigma is 5 m per horizontal axis: the filter must do far better
     assert gps["horiz_rms_m"] < 1.5
     assert min(gps["within_3sigma_n"], gps["within_3sigma_e"]) > 0.9
+
+
+@pytest.mark.skipif(not (NAVEGO / "ref.mat").is_file(), reason="NaveGo data not available")
+def test_stated_fix_latency_fused_at_the_measurement_time():
+    """NaveGo's fixes stamped 0.25 s late (a logger's delay): fused at their stamps the filter
+    walks off (the gate rejects them); with the latency stated each is fused at its
+    measurement time, the filter 0.25 s behind the newest sample and its output predicted
+    forward to it: as good as the true stamps."""
+    drop = _cut(import_navego(NAVEGO, imu="imu2"), 120.0)
+    lag = 0.25
+    late = dataclasses.replace(drop, gps=drop.gps.assign(t=drop.gps["t"] + lag))
+
+    def run(d, delay):
+        est = RealtimeEstimator.from_drop(d, chunk_s=1.0, fix_delay_s=delay)
+        imu, fixes = replay_inputs(d, est)
+        outs = replay(est, imu, fixes)
+        tt = d.truth["t"].to_numpy()
+        e = [
+            o.r_t[:2] - [np.interp(float(o.state.t), tt, d.truth[c].to_numpy()) for c in "ne"]
+            for o in outs
+        ]
+        h = float(np.sqrt(np.mean(np.sum(np.square(e), axis=1))))  # the output, per chunk
+        return est, outs, h, errors_against_truth(est, outs, d.truth)["gps"]["horiz_rms_m"]
+
+    est0, _, out0, rows0 = run(drop, 0.0)
+    est1, outs1, out1, rows1 = run(late, lag)
+    _, outs2, out2, rows2 = run(late, 0.0)
+    # the output is at the newest sample, the filter's own state the delay behind it
+    assert float(outs1[-1].state.t) == pytest.approx(est1.state_t)
+    assert est1.state_t - est1.horizon_t == pytest.approx(lag, abs=0.01)
+    assert est0.state_t == est0.horizon_t
+    assert rows1 < 1.1 * rows0 and out1 < 1.1 * out0
+    assert rows2 > 3.0 * rows0 and sum(o.fixes_rejected for o in outs2) > 100
+
+
+def test_cli_replay_with_a_stated_latency(px4, capsys):
+    folder = px4[0]
+    assert main(["replay", str(folder), "--gps-latency", "0.15"]) == 0
+    out = capsys.readouterr().out
+    assert "stamp - 0.15 s" in out and "0 rejected" in out
+    with pytest.raises(SystemExit) as e:
+        main(["replay", str(folder), "--gps-latency", "-1"])
+    assert e.value.code == 2

@@ -284,6 +284,12 @@ def _parser() -> argparse.ArgumentParser:
     rep.add_argument("--chunk-s", type=float, default=1.0, help="seconds of data per step")
     rep.add_argument("--realtime", action="store_true", help="pace at the recorded rate")
     rep.add_argument("--repair", action="store_true", help="repair recoverable input problems")
+    rep.add_argument(
+        "--gps-latency", type=_seconds, default=0.0, metavar="S",
+        help="the fixes' latency behind their stamps, s (a flight log's receiver-to-logger "
+        "delay): each fix is fused at its measurement time, the filter running S behind the "
+        "newest sample, its output predicted forward (default 0: the stamps)",
+    )  # fmt: skip
     rep.set_defaults(func=_cmd_replay)
 
     camp = sub.add_parser(

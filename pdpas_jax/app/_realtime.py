@@ -62,6 +62,7 @@ MAX_GPS_RATE_HZ = 10.0  # the fix capacity of a chunk is sized for this rate
 # IMU samples a drop needs before its start to start from its aircraft phase; a record with
 # fewer starts in motion and is started as a flight is
 MIN_SAMPLES_BEFORE_START = 10
+MAX_FIX_DELAY_S = 2.0  # s: the longest fix delay the real-time filter runs behind for
 
 _TRACES = {"filter_step": 0}
 
@@ -88,13 +89,16 @@ def compilations() -> int:
 class RealtimeOutput(NamedTuple):
     """The estimate after one :meth:`RealtimeEstimator.step` (host NumPy arrays)."""
 
-    state: NavState  # at the chunk's last sample (scalars; q_nb (4,), v_n (3,) m/s NED)
+    state: NavState  # at the chunk's last sample (scalars; q_nb (4,), v_n (3,) m/s NED);
+    # with a fix delay, predicted there from the filter's state (see `horizon_t`)
     sigma: np.ndarray  # (15,) 1-sigma, order ERROR_STATE (position floored, see module doc)
     sigma_rpy: np.ndarray  # (3,) rad, 1-sigma of [roll, pitch, yaw]
     r_t: np.ndarray  # (3,) m, position in the drop's tangent plane (NED at the origin)
     gyro_bias: np.ndarray  # (3,) rad/s, body: total bias estimate (stationary + filter)
     accel_bias: np.ndarray  # (3,) m/s^2, body
-    rows: FilterOutput  # (n,) every sample of the chunk (sigma floored like ``sigma``)
+    # (n,) every sample the filter processed in this call (sigma floored like ``sigma``):
+    # the chunk's, or with a fix delay those up to the filter's horizon (None: none yet)
+    rows: FilterOutput | None
     fixes_applied: int  # position updates applied in this chunk
     fixes_rejected: int  # fixes that failed the chi-square gate in this chunk
     since_fix_s: float  # s since the last applied position fix (inf before the first)
@@ -146,9 +150,14 @@ class RealtimeEstimator:
         f_level_g: float = 1.0,
         gps_from: float | None = None,
         gaps=(),
+        fix_delay_s: float = 0.0,
     ):
         if chunk_len < 1 or max_fixes < 1:
             raise ValueError(f"chunk_len and max_fixes must be >= 1: {chunk_len}, {max_fixes}")
+        if not (math.isfinite(fix_delay_s) and 0.0 <= fix_delay_s <= MAX_FIX_DELAY_S):
+            raise ValueError(
+                f"the fixes' delay must be 0..{MAX_FIX_DELAY_S:g} s, got {fix_delay_s!r}"
+            )
         self._state = filter_init(
             initial, jnp.asarray(initial_cov), noise, lever_arm_b, errors=errors
         )
@@ -162,7 +171,10 @@ class RealtimeEstimator:
         self.chunk_len = int(chunk_len)
         self.max_fixes = int(max_fixes)
         self.origin = origin or (float(initial.lat_rad), float(initial.lon_rad), float(initial.h_m))
-        self._t = float(initial.t)
+        self._t = float(initial.t)  # the filter's state: its last sample processed
+        self._t_in = self._t  # the last sample received
+        self.fix_delay_s = float(fix_delay_s)
+        self._held = (np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3)))  # received, not run
         self._f_threshold = EXIT_LEVEL * float(f_level_g)
         self._f_tail = np.zeros(0)  # |f| (g) of the last samples, for the trailing mean
         self._dt_nominal: float | None = None
@@ -189,6 +201,7 @@ class RealtimeEstimator:
         max_gps_rate_hz: float = MAX_GPS_RATE_HZ,
         progress=None,
         gaps=(),
+        fix_delay_s: float = 0.0,
     ) -> RealtimeEstimator:
         """Initialise from a drop's data up to first motion (the pipeline's IC functions).
 
@@ -201,7 +214,10 @@ class RealtimeEstimator:
 
         ``gaps``: the record's bridged IMU spans (:func:`pdpas_jax._data.gaps.bridge_gaps` of
         a logger's dropouts): the covariance grows by each span's measured bridge error
-        (:func:`gap_variances`) as the state reaches it.
+        (:func:`gap_variances`) as the state reaches it. ``fix_delay_s``: the fixes'
+        latency behind their stamps (a flight log's receiver-to-logger delay, ``pdpas replay
+        --gps-latency``): each is fused at its measurement time, the filter running that far
+        behind the newest sample and its output predicted forward (`step`).
         """
         s = drop.settings
         imu_all = imu_from_drop(drop)
@@ -210,7 +226,9 @@ class RealtimeEstimator:
         k0 = max(int(np.searchsorted(t_all, t_start, side="left")), 0)
         if s.kind == "flight" or k0 < MIN_SAMPLES_BEFORE_START:
             # a flight, or a record that starts in motion (no aircraft phase to start from)
-            return cls._from_flight(drop, chunk_s, max_gps_rate_hz, progress, gaps)
+            return cls._from_flight(
+                drop, chunk_s, max_gps_rate_hz, progress, gaps, fix_delay_s=fix_delay_s
+            )
         t0 = float(t_all[k0])
         known = jax.tree.map(lambda x: x[: k0 + 1], imu_all)  # the data before the start
         log = StepLog(progress)
@@ -225,7 +243,7 @@ class RealtimeEstimator:
         f_level = float(np.median(f_g[before])) if before.any() else 1.0
         return cls._built(
             drop, ic, errors, cov0, noise, t_all, k0, chunk_s, max_gps_rate_hz, gaps,
-            f_level_g=f_level,
+            f_level_g=f_level, fix_delay_s=fix_delay_s,
         )  # fmt: skip
 
     @classmethod
@@ -255,7 +273,9 @@ class RealtimeEstimator:
         return est
 
     @classmethod
-    def _from_flight(cls, drop, chunk_s, max_gps_rate_hz, progress, gaps) -> RealtimeEstimator:
+    def _from_flight(
+        cls, drop, chunk_s, max_gps_rate_hz, progress, gaps, **kw
+    ) -> RealtimeEstimator:
         """A flight's estimator: GPS used from the start (no aircraft phase, no exit), the
         start processing takes (:func:`_prepare.flight_start_state`: the heading found in
         flight by the yaw bank, carried back to the record's first sample by the gyros), the
@@ -288,7 +308,7 @@ class RealtimeEstimator:
         cov0 = filter_initial_covariance(ic, bias_sigma)
         est = cls._built(
             drop, ic, errors, cov0, noise, t_all, k0, chunk_s, max_gps_rate_hz, gaps,
-            gps_from=-math.inf,
+            gps_from=-math.inf, **kw,
         )  # fmt: skip
         est.kind = "flight"
         est.ready_t = ready
@@ -297,7 +317,13 @@ class RealtimeEstimator:
 
     @property
     def state_t(self) -> float:
-        """Time of the current state (the last sample processed), s."""
+        """Time of the output state (the last sample received), s."""
+        return self._t_in
+
+    @property
+    def horizon_t(self) -> float:
+        """Time of the filter's own state (the last sample it processed), s: `state_t` less
+        the fixes' delay (:attr:`fix_delay_s`), where one is stated."""
         return self._t
 
     @property
@@ -350,12 +376,21 @@ class RealtimeEstimator:
             t, dth, dv = t[keep], dth[keep], dv[keep]
         if t.size == 0:
             raise ValueError("step: the IMU chunk holds no sample")
-        if t[0] <= self._t or np.any(np.diff(t) <= 0):
+        if t[0] <= self._t_in or np.any(np.diff(t) <= 0):
             raise ValueError(
-                f"step: IMU times must increase from the state time {self._t:.6f} s "
+                f"step: IMU times must increase from the state time {self._t_in:.6f} s "
                 f"(chunk starts at {t[0]:.6f} s)"
             )
+        self._t_in = float(t[-1])
         fixes = self._collect_fixes(gps_chunk)
+        # With a stated fix delay the filter runs that far behind the newest sample (the
+        # samples after its horizon are held for the next call), so that a fix, fused at its
+        # measurement time (stamp - delay), is never older than the filter's state; the
+        # output is then predicted from the filter's state to the newest sample.
+        t, dth, dv = (np.concatenate([h, x]) for h, x in zip(self._held, (t, dth, dv), strict=True))
+        n_run = int(np.searchsorted(t, t[-1] - self.fix_delay_s + 1e-9, side="right"))
+        self._held = (t[n_run:], dth[n_run:], dv[n_run:])
+        t, dth, dv = t[:n_run], dth[:n_run], dv[:n_run]
         pieces = []
         a = 0
         while a < t.size:
@@ -370,10 +405,37 @@ class RealtimeEstimator:
             pieces.append(self._run(t[a:b], dth[a:b], dv[a:b], _take(fixes, sel)))
             a = b
         self._inflate_gaps()
-        hold = fixes.t > t[-1]
+        hold = fixes.t > self._t
         self._pending = _take(fixes, hold) if hold.any() else None
-        rows = jax.tree.map(lambda *xs: np.concatenate(xs), *pieces)
-        return self._output(rows, time.perf_counter() - t_wall)
+        rows = jax.tree.map(lambda *xs: np.concatenate(xs), *pieces) if pieces else None
+        ahead = self._predict(*self._held) if self._held[0].size else None
+        return self._output(rows, ahead, time.perf_counter() - t_wall)
+
+    def _predict(self, t, dth, dv) -> FilterOutput:
+        """The filter's state carried to the newest sample over the held ones (no fix, the
+        state itself unchanged): the output predictor of a delayed-horizon filter."""
+        state, pieces = self._state, []
+        for a in range(0, t.size, self.chunk_len):
+            b = min(a + self.chunk_len, t.size)
+            state, out = _filter_step_jit(state, self._chunk(t[a:b], dth[a:b], dv[a:b]),
+                                          self._no_fixes())  # fmt: skip
+            pieces.append(jax.tree.map(lambda x, n=b - a: np.asarray(x)[:n], jax.device_get(out)))
+        return jax.tree.map(lambda *xs: np.concatenate(xs), *pieces)
+
+    def _chunk(self, t, dth, dv) -> ImuChunk:
+        """``t, dth, dv`` padded to the compiled chunk length (padding rows masked)."""
+        pad = self.chunk_len - t.size
+
+        def padded(x, fill):
+            return np.concatenate([x, np.full((pad,) + x.shape[1:], fill)])
+
+        return ImuChunk(
+            padded(t, t[-1]), padded(dth, 0.0), padded(dv, 0.0), np.arange(self.chunk_len) < t.size
+        )
+
+    def _no_fixes(self) -> GpsFixes:
+        z, z3 = np.full(self.max_fixes, np.nan), np.full((self.max_fixes, 3), np.nan)
+        return GpsFixes(z, z, z, z, z3, z3, z3)
 
     def _inflate_gaps(self) -> None:
         """Grow the covariance by every bridged span the state has reached (its last real
@@ -386,6 +448,10 @@ class RealtimeEstimator:
             self.gaps_inflated += 1
 
     def _collect_fixes(self, gps_chunk: GpsFixes | None) -> GpsFixes:
+        if gps_chunk is not None and self.fix_delay_s and len(gps_chunk.t):
+            # the fixes' measurement times (the pending ones were moved when they arrived)
+            gps_chunk = _as_fixes(gps_chunk)
+            gps_chunk = gps_chunk._replace(t=np.asarray(gps_chunk.t) - self.fix_delay_s)
         parts = [p for p in (self._pending, gps_chunk) if p is not None]
         if not parts:
             return _empty_fixes()
@@ -400,18 +466,12 @@ class RealtimeEstimator:
         return _take(fixes, finite & ~late)
 
     def _run(self, t, dth, dv, fixes: GpsFixes) -> FilterOutput:
-        n, pad = t.size, self.chunk_len - t.size
+        n = t.size
         if fixes.t.size > self.max_fixes:
             # More fixes than the compiled capacity (a faster receiver than sized for): keep
             # the latest, one per IMU interval as the filter requires.
             fixes = _take(fixes, np.arange(fixes.t.size) >= fixes.t.size - self.max_fixes)
-
-        def padded(x, fill):
-            return np.concatenate([x, np.full((pad,) + x.shape[1:], fill)])
-
-        chunk = ImuChunk(
-            padded(t, t[-1]), padded(dth, 0.0), padded(dv, 0.0), np.arange(self.chunk_len) < n
-        )
+        chunk = self._chunk(t, dth, dv)
         m = self.max_fixes - fixes.t.size
         gps = GpsFixes(*(np.concatenate([x, np.full((m,) + x.shape[1:], np.nan)]) for x in fixes))
         self._state, out = _filter_step_jit(self._state, chunk, gps)
@@ -427,24 +487,32 @@ class RealtimeEstimator:
             self._fix_sigmas.extend(np.median(fixes.pos_sigma_m[used], axis=1).tolist())
         return rows
 
-    def _output(self, rows: FilterOutput, latency: float) -> RealtimeOutput:
+    def _output(self, rows, ahead, latency: float) -> RealtimeOutput:
+        """The output at the newest sample: the last filtered row, or the prediction to it
+        (``ahead``) where the filter runs behind; ``rows``: the samples filtered this call
+        (None: none yet)."""
         floor = float(np.median(self._fix_sigmas)) if self._fix_sigmas else 0.0
-        sigma = rows.sigma.copy()
-        sigma[:, 0:3] = np.hypot(sigma[:, 0:3], floor)
-        rows = rows._replace(sigma=sigma)
-        last = jax.tree.map(lambda x: x[-1], rows.nav)
+
+        def floored(r):
+            sigma = r.sigma.copy()
+            sigma[:, 0:3] = np.hypot(sigma[:, 0:3], floor)
+            return r._replace(sigma=sigma)
+
+        rows = floored(rows) if rows is not None else None
+        out = floored(ahead) if ahead is not None else rows
+        last = jax.tree.map(lambda x: x[-1], out.nav)
         r_t = np.asarray(_ned_jit(last.lat_rad, last.lon_rad, last.h_m, np.asarray(self.origin)))
-        upd = rows.updates
+        upd = rows.updates if rows is not None else None
         return RealtimeOutput(
             state=last,
-            sigma=sigma[-1],
-            sigma_rpy=rows.sigma_rpy[-1],
+            sigma=out.sigma[-1],
+            sigma_rpy=out.sigma_rpy[-1],
             r_t=r_t,
-            gyro_bias=rows.gyro_bias[-1],
-            accel_bias=rows.accel_bias[-1],
+            gyro_bias=out.gyro_bias[-1],
+            accel_bias=out.accel_bias[-1],
             rows=rows,
-            fixes_applied=int(upd.applied[:, 0].sum()),
-            fixes_rejected=int(upd.rejected.any(axis=1).sum()),
+            fixes_applied=0 if upd is None else int(upd.applied[:, 0].sum()),
+            fixes_rejected=0 if upd is None else int(upd.rejected.any(axis=1).sum()),
             since_fix_s=float(last.t - self._last_fix_t),
             exit_t=self.exit_t,
             latency_s=latency,
@@ -558,7 +626,8 @@ def errors_against_truth(est: RealtimeEstimator, outs: list[RealtimeOutput], tru
     estimator's own phase (in the aircraft, coasting, GPS), and the 3-sigma coverage."""
     from .._core.earth import geodetic_to_ned
 
-    rows = jax.tree.map(lambda *xs: np.concatenate(xs), *(o.rows for o in outs))
+    filtered = [o.rows for o in outs if o.rows is not None]
+    rows = jax.tree.map(lambda *xs: np.concatenate(xs), *filtered)
     t = rows.nav.t
     tt = truth["t"].to_numpy()
     ref = np.stack([np.interp(t, tt, truth[c].to_numpy()) for c in ("n", "e", "d")], axis=1)
@@ -611,13 +680,20 @@ def replay_command(args) -> int:
             flush=True,
         )
     t0 = time.perf_counter()
-    est = RealtimeEstimator.from_drop(drop, chunk_s=args.chunk_s, gaps=gaps)
+    delay = float(getattr(args, "gps_latency", 0.0) or 0.0)
+    est = RealtimeEstimator.from_drop(drop, chunk_s=args.chunk_s, gaps=gaps, fix_delay_s=delay)
     print(
         f"  initialised at t = {est.state_t:.3f} s from {est.initial_conditions.source} "
         f"in {time.perf_counter() - t0:.2f} s ({est.chunk_len} samples, "
         f"{est.max_fixes} fixes per step)",
         flush=True,
     )
+    if delay:
+        print(
+            f"  fixes fused at their measurement times (stamp - {delay:g} s): the filter runs "
+            f"{delay:g} s behind the newest sample, its output predicted forward to it",
+            flush=True,
+        )
     if est.kind == "flight" and est.heading_held:
         print(
             f"  flight: GPS from the start; the heading known at t = {est.ready_t:.2f} s "
