@@ -1,7 +1,7 @@
 """Figure workers (`pdpas_jax.app._figure_workers`): a drop's figures drawn in forked processes
-are the same files as drawn here; a worker that fails or dies leaves its figures to the main
-process (a warning, no figure lost); forking is refused once JAX has started; the variable's
-bad values are named.
+are the same files as drawn here; a worker that fails, stalls or dies leaves its figures to
+the main process (a warning where it had claimed some; no figure lost); forking is refused
+once JAX has started; the variable's bad values are named.
 
 The forking runs in a fresh interpreter (this test process has started JAX long ago, so
 `start` forks nothing here: which is itself checked)."""
@@ -25,15 +25,17 @@ REPO = Path(__file__).resolve().parents[1]
 # result as JSON.
 _SCRIPT = textwrap.dedent(
     """
-    import json, os, sys, warnings
+    import json, os, sys, time, warnings
     from pathlib import Path
     out, mode = Path(sys.argv[1]), sys.argv[2]
     from pdpas_jax.app import _figure_workers as fw, _figures as F
     parent = os.getpid()
-    if mode == "raises":
+    if mode in ("raises", "stalls"):
         real = F._JOBS["uncertainty"]
-        def uncertainty(*args):
-            if os.getpid() != parent:
+        def uncertainty(*args):  # in a worker, for the test's drop (not its warm-up)
+            if os.getpid() != parent and str(out) in str(args[-1]):
+                if mode == "stalls":
+                    time.sleep(60.0)
                 raise RuntimeError("drawn in a worker")
             return real(*args)
         F._JOBS["uncertainty"] = uncertainty
@@ -46,25 +48,41 @@ _SCRIPT = textwrap.dedent(
         workers._workers[0][0].join()
     best, other, errors, events = F._synthetic_drop()
     sols = {"paper": other, "best": best}
+    jobs = F.figure_jobs(out / "workers", sols, None, events, errors)
+
+    def meanwhile():  # until the worker has claimed a figure (not when it was killed)
+        t0 = time.perf_counter()
+        while mode != "killed" and time.perf_counter() - t0 < 60.0:
+            if workers._claims.owned(1, len(jobs)):
+                break
+            time.sleep(0.01)
+        return 42
+
+    here = []
+    real_run = F.run_claimed
+    def run(batch, claim):  # what this process draws itself
+        def claimed():
+            i = claim()
+            if i is not None and os.getpid() == parent:
+                here.append(i)
+            return i
+        return real_run(batch, claimed)
+    F.run_claimed = run
+    t0 = time.perf_counter()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        jobs = F.figure_jobs(out / "workers", sols, None, events, errors)
-        shares = {}
-        real_run = F.run_figure_jobs
-        def run(batch):  # what this process draws itself
-            shares["here"] = [str(args[-1] if name != "euler" else args[2]) for name, args in batch]
-            return real_run(batch)
-        F.run_figure_jobs = run
-        paths, value = workers.draw(jobs, lambda: 42)
-        F.run_figure_jobs = real_run
+        paths, value = workers.draw(jobs, meanwhile)
+    seconds = time.perf_counter() - t0
+    F.run_claimed = real_run
     fw.stop()
     assert fw.active() is None
-    here = F.write_figures(out / "here", sols, None, events, errors)
+    reference = F.write_figures(out / "here", sols, None, events, errors)
     print(json.dumps({
         "paths": [str(p) for p in paths if p is not None],
-        "here": [str(p) for p in here],
+        "here": [str(p) for p in reference],
         "value": value,
-        "drawn_here": shares.get("here", []),
+        "drawn_here": len(set(here)),
+        "seconds": seconds,
         "warnings": [str(w.message) for w in caught if w.category is RuntimeWarning],
         "worker_alive": os.path.exists(f"/proc/{pid}") and
             open(f"/proc/{pid}/stat").read().split()[2] not in ("Z", "X"),
@@ -86,8 +104,7 @@ def _draw(tmp_path: Path, mode: str) -> dict:
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="fork: Linux only")
 
 
-def test_worker_figures_are_the_files_drawn_here(tmp_path):
-    r = _draw(tmp_path, "ok")
+def _same_files(tmp_path: Path, r: dict) -> list[str]:
     names = [Path(p).name for p in r["paths"]]
     assert names == [Path(p).name for p in r["here"]]  # the same figures, in reading order
     assert len(names) == 10 and "uncertainty_paper.png" in names
@@ -95,23 +112,35 @@ def test_worker_figures_are_the_files_drawn_here(tmp_path):
         a = (tmp_path / "workers" / name).read_bytes()
         assert a[:8] == b"\x89PNG\r\n\x1a\n"
         assert a == (tmp_path / "here" / name).read_bytes(), name
+    return names
+
+
+def test_worker_figures_are_the_files_drawn_here(tmp_path):
+    r = _draw(tmp_path, "ok")
+    names = _same_files(tmp_path, r)
     assert r["value"] == 42  # meanwhile's value comes back
     # the work was shared: this process drew some figures, the worker the others
-    assert 0 < len(r["drawn_here"]) < len(names)
+    assert 0 < r["drawn_here"] < len(names)
     assert r["warnings"] == []
     assert not r["worker_alive"]  # stop() ended it
 
 
-@pytest.mark.parametrize("mode", ["killed", "raises"])
-def test_a_failed_worker_leaves_its_figures_here(tmp_path, mode):
+def test_a_dead_worker_leaves_every_figure_here(tmp_path):
+    r = _draw(tmp_path, "killed")
+    names = _same_files(tmp_path, r)
+    assert r["drawn_here"] == len(names)  # it claimed none: nothing to warn about
+    assert r["warnings"] == []
+
+
+@pytest.mark.parametrize("mode", ["raises", "stalls"])
+def test_a_failed_or_stalled_worker_leaves_its_figures_here(tmp_path, mode):
     r = _draw(tmp_path, mode)
-    names = [Path(p).name for p in r["paths"]]
-    assert names == [Path(p).name for p in r["here"]] and len(names) == 10
-    for name in names:
-        assert (tmp_path / "workers" / name).read_bytes() == (tmp_path / "here" / name).read_bytes()
+    _same_files(tmp_path, r)
     assert len(r["warnings"]) == 1 and "figure worker failed" in r["warnings"][0]
     if mode == "raises":
         assert "drawn in a worker" in r["warnings"][0]
+    else:  # ended after the straggler wait, not after its 60 s figure
+        assert "still drawing" in r["warnings"][0] and r["seconds"] < 20.0
     assert not r["worker_alive"]
 
 

@@ -6,16 +6,22 @@ of a warm ``pdpas process`` of ~3.6-4.0 s (issue 14), while the second core wait
 process``, ``demo``), before JAX has started a backend or any thread (a forked copy of a
 process with running threads may deadlock; `start` forks nothing otherwise). Each worker
 imports Matplotlib and draws a synthetic figure of each layout (`_figures.warm_jobs`) while
-the main process loads and filters the drop, then waits for figures to draw. `FigureWorkers.draw`
-deals the drop's figures, largest first (weighed by their number of panels), to the workers
-and to the main process, which first writes the range outputs (projected coordinates,
-track.kml, the plan view) and then draws its share; the paths come back in reading order. The
-workers never call JAX: what needs it (the GPS fixes' tangent-plane position) is computed
-before the figures are handed over.
+the main process loads and filters the drop, then waits for figures to draw.
+
+`FigureWorkers.draw` sends every worker the drop's figures; each process then *claims* them
+one at a time from a table in shared memory, largest first (`_Claims`): a worker as soon as
+it has the batch, the main process once it has written the range outputs (projected
+coordinates, track.kml, the plan view). The paths come back in reading order. Claimed rather
+than dealt in advance: on a busy machine the worker (niced) draws fewer and the command does
+not wait for it (two CPU-bound jobs beside a short drop: figures 2.5 s with or without the
+worker; dealt in advance, the starved worker's share took 19-21 s). The workers never call
+JAX: what needs it (the GPS fixes' tangent-plane position) is computed before the figures are
+handed over.
 
 A figure is the same PNG wherever it is drawn (each worker draws on its own `FigurePool`,
 which draws what a fresh figure draws; tests/test_figure_workers.py compares the files). A
-worker that fails or dies leaves its figures to the main process, which draws them itself
+worker that fails, dies, or is still drawing a figure well after the main process has run
+out of figures (`STRAGGLER_WAIT_S`) is ended, and the main process draws its figures itself
 with a `RuntimeWarning`: no figure is lost.
 
 ``PDPAS_FIGURE_WORKERS=N`` sets the number (0: everything in the main process); the default
@@ -26,9 +32,11 @@ the figures are drawn in the main process.
 from __future__ import annotations
 
 import contextlib
+import functools
 import os
 import sys
 import threading
+import time
 import traceback
 import warnings
 from collections.abc import Callable, Iterator, Sequence
@@ -36,17 +44,19 @@ from typing import Any
 
 __all__ = ["figure_workers", "active", "default_count", "FigureWorkers"]
 
-#: Worker processes by default, where the process may use 2 cores or more: one worker and
+#: Worker processes by default, where the process may run on 2 cores or more: one worker and
 #: this process share the figures (two workers and this one on 2 cores drew a short drop's
-#: figures in 1.22-1.26 s against 1.81-1.86 s here alone, but slowed the load and filter
-#: steps they overlap by 0.3 s; see `draw`).
+#: figures faster, but slowed the load and filter steps they overlap by 0.3 s).
 DEFAULT_WORKERS = 1
-#: `FigureWorkers.draw`: the weight (figure panels) of what this process does meanwhile (the
-#: range outputs: ~0.5 s CPU, Matplotlib's import included, as ~12 panels of a first figure).
-MEANWHILE_WEIGHT = 10.0
-#: A worker's niceness increment: its import of Matplotlib yields the cores to the load and
-#: filter steps of the drop it will draw.
+#: A worker's niceness increment: its import and warm-up yield the cores to the command's own
+#: steps; on a busy machine it draws fewer figures (they are claimed, not dealt: `draw`).
 WORKER_NICE = 10
+#: Figures one `FigureWorkers.draw` may hand out (a drop has 9-13).
+MAX_JOBS = 64
+#: `FigureWorkers.draw`: how long this process waits, after drawing every figure left, for a
+#: worker still drawing one it claimed, at least (and twice its own slowest figure at most
+#: more); then the worker is ended and its figures drawn here.
+STRAGGLER_WAIT_S = 0.3
 
 _ACTIVE: FigureWorkers | None = None
 
@@ -81,10 +91,11 @@ def _may_fork() -> bool:
     return not xla_bridge.backends_are_initialized()
 
 
-def _serve(conn) -> None:
-    """A worker's loop: import Matplotlib and warm its figure pool (`_warm`), then draw each
-    batch of figures it is sent (``[(function, args), ...]``), answering ``("ok", paths)`` or
-    ``("error", traceback)``, until it receives None or the main process goes away."""
+def _serve(conn, claims: _Claims, me: int) -> None:
+    """A worker's loop: import Matplotlib and warm its figure pool (`_warm`), then, for each
+    batch it is sent (``(number, [(function, args), ...], order)``), draw the figures it
+    claims (`_Claims`) and answer ``(number, "ok", {index: path})`` or ``(number, "error",
+    traceback)``, until it receives None or the main process goes away."""
     try:
         _warm(conn)
     except Exception:  # noqa: BLE001 - a warm-up only; a real error shows with the batch
@@ -96,12 +107,13 @@ def _serve(conn) -> None:
             return
         if batch is None:
             return
+        number, jobs, order = batch
         try:
-            from ._figures import run_figure_jobs
+            from ._figures import run_claimed
 
-            conn.send(("ok", run_figure_jobs(batch)))
+            conn.send((number, "ok", run_claimed(jobs, functools.partial(claims.claim, order, me))))
         except BaseException:  # noqa: BLE001 - everything goes back to the main process
-            conn.send(("error", traceback.format_exc()))
+            conn.send((number, "error", traceback.format_exc()))
 
 
 def _warm(conn) -> None:
@@ -120,13 +132,44 @@ def _warm(conn) -> None:
             run_figure_jobs([job[:2]])
 
 
-def _worker_main(conn) -> None:
+def _worker_main(conn, claims: _Claims, me: int) -> None:
     with contextlib.suppress(OSError):
         os.nice(WORKER_NICE)
     try:
-        _serve(conn)
+        _serve(conn, claims, me)
     finally:
         conn.close()
+
+
+class _Claims:
+    """Which process draws which figure of the current batch: a table in shared memory,
+    made before the fork (the workers inherit it). ``owner[i]``: 0 free, -1 this process,
+    k + 1 worker k. A process claims the first free figure of the batch's order (largest
+    first) under the lock, draws it, and claims the next: the figures are shared as fast
+    as each process draws, whatever the machine's load."""
+
+    HERE = -1
+
+    def __init__(self, ctx) -> None:
+        self.owner = ctx.Array("i", MAX_JOBS, lock=False)
+        self.lock = ctx.Lock()
+
+    def reset(self, n: int) -> None:
+        with self.lock:
+            for i in range(MAX_JOBS):
+                self.owner[i] = 0 if i < n else self.HERE  # past the batch: never free
+
+    def claim(self, order: Sequence[int], who: int) -> int | None:
+        with self.lock:
+            for i in order:
+                if self.owner[i] == 0:
+                    self.owner[i] = who
+                    return i
+        return None
+
+    def owned(self, who: int, n: int) -> list[int]:
+        with self.lock:
+            return [i for i in range(n) if self.owner[i] == who]
 
 
 def _send(conn, batch, error: list) -> None:
@@ -151,11 +194,17 @@ class FigureWorkers:
         import multiprocessing as mp
 
         ctx = mp.get_context("fork")
+        self._claims = _Claims(ctx)
         self._workers: list[tuple[Any, Any]] = []  # (process, connection)
         self._used: set[int] = set()  # the workers sent figures
-        for _ in range(n):
+        self._number = 0  # the batches sent
+        self._senders: dict[int, threading.Thread] = {}  # the last batch's, per worker
+        for k in range(n):
             parent, child = ctx.Pipe()
-            p = ctx.Process(target=_worker_main, args=(child,), daemon=True, name="pdpas-figures")
+            p = ctx.Process(
+                target=_worker_main, args=(child, self._claims, k + 1), daemon=True,
+                name="pdpas-figures",
+            )  # fmt: skip
             p.start()
             child.close()
             self._workers.append((p, parent))
@@ -167,71 +216,94 @@ class FigureWorkers:
         """Draw ``jobs`` (``(function name, args, weight)`` of `_figures`) in the workers and
         here, after ``meanwhile()``; returns ``(paths in the order of jobs, meanwhile's value)``.
 
-        The jobs are dealt largest weight first, each to the process with the least weight so
-        far; this process starts with `MEANWHILE_WEIGHT` for ``meanwhile``. A worker that
-        fails (an error, or its process gone) has its jobs drawn here."""
-        from ._figures import run_figure_jobs
+        Every process claims the figures one at a time, largest weight first (`_Claims`):
+        the workers from when they receive the batch (after the warm-up figure they are
+        drawing), this process once ``meanwhile`` is done. A worker still drawing a figure
+        `STRAGGLER_WAIT_S` (or twice this process's slowest figure, if longer) after this
+        process ran out of figures, or one that fails (an error, its process gone), is ended
+        and its figures drawn here."""
+        from ._figures import run_claimed
 
-        n = len(self._workers)
-        shares: list[list[int]] = [[] for _ in range(n + 1)]  # the workers', then this one's
-        load = [0.0] * n + [MEANWHILE_WEIGHT]
-        for i in sorted(range(len(jobs)), key=lambda i: -jobs[i][2]):
-            k = load.index(min(load))
-            shares[k].append(i)
-            load[k] += jobs[i][2]
-        for idx in shares:
-            idx.sort()  # each process draws its figures in reading order
-        here = shares[n]
-        # Each share is sent by a thread: a drop's tables are megabytes, more than a pipe
-        # holds, and a worker still drawing its warm-up reads them only after it (sent from
-        # here, the command waited for it: 0.4 s of a short drop).
-        senders: list[tuple[int, list[int], threading.Thread, list]] = []
-        for k, idx in enumerate(shares[:n]):
-            if not idx:
+        n = len(jobs)
+        if n > MAX_JOBS:  # pragma: no cover - more figures than a drop has
+            return run_claimed([j[:2] for j in jobs], _each(range(n))), meanwhile()
+        order = sorted(range(n), key=lambda i: -jobs[i][2])
+        self._number += 1
+        batch = (self._number, [j[:2] for j in jobs], order)
+        self._claims.reset(n)
+        # Sent by a thread each: a drop's tables are megabytes, more than a pipe holds, and a
+        # worker still drawing its warm-up reads them only after it.
+        senders = {}
+        for k, (p, conn) in enumerate(self._workers):
+            if not p.is_alive():
                 continue
-            self._used.add(k)
-            error: list = []
-            t = threading.Thread(
-                target=_send, args=(self._workers[k][1], [jobs[i][:2] for i in idx], error),
-                name="pdpas-figures-send", daemon=True,
-            )  # fmt: skip
+            t = threading.Thread(target=_send, args=(conn, batch, []), daemon=True,
+                                 name="pdpas-figures-send")  # fmt: skip
             t.start()
-            senders.append((k, idx, t, error))
+            senders[k] = self._senders[k] = t
+            self._used.add(k)
         value = meanwhile()
-        paths: list[Any] = [None] * len(jobs)
-        if here:
-            for i, p in zip(here, run_figure_jobs([jobs[i][:2] for i in here]), strict=True):
-                paths[i] = p
-        failed: list[int] = []
-        for k, idx, t, error in senders:
-            t.join()
-            if error:
-                _failed(f"it could not be sent its figures ({error[0]!r})", idx)
-                failed.extend(idx)
-                continue
-            reason = None
-            try:
-                status, answer = self._workers[k][1].recv()
-            except (EOFError, OSError) as e:
-                status, answer, reason = "error", None, f"its process ended ({e!r})"
-            if status == "ok" and len(answer) == len(idx):
-                for i, p in zip(idx, answer, strict=True):
-                    paths[i] = p
-                continue
-            _failed(reason or (answer.strip().splitlines()[-1] if answer else "no answer"), idx)
-            failed.extend(idx)
-        if failed:
-            failed.sort()
-            for i, p in zip(failed, run_figure_jobs([jobs[i][:2] for i in failed]), strict=True):
+        paths: list[Any] = [None] * n
+        slowest = [0.0]
+
+        def claim():
+            return self._claims.claim(order, _Claims.HERE)
+
+        for i, p in _timed(run_claimed, batch[1], claim, slowest).items():
+            paths[i] = p
+        deadline = time.perf_counter() + max(STRAGGLER_WAIT_S, 2.0 * slowest[0])
+        redraw: list[int] = []
+        for k in senders:
+            owned = self._claims.owned(k + 1, n)
+            if not owned:
+                continue  # it drew nothing (its answer, empty, is skipped with the next batch)
+            reason = self._answer(k, deadline, owned, paths)
+            if reason is not None:
+                _failed(reason, owned)
+                self._end(k)
+                redraw.extend(owned)
+        if redraw:
+            redraw.sort()
+            again = run_claimed(batch[1], _each(redraw))
+            for i, p in again.items():
                 paths[i] = p
         return paths, value
+
+    def _answer(self, k: int, deadline: float, owned: list[int], paths: list) -> str | None:
+        """Worker ``k``'s answer to the current batch, its paths put in ``paths``; or why
+        there is none by ``deadline``."""
+        conn = self._workers[k][1]
+        while True:
+            left = deadline - time.perf_counter()
+            try:
+                if not conn.poll(max(left, 0.0)):
+                    return f"still drawing its {len(owned)} figures when the others were done"
+                number, status, answer = conn.recv()
+            except (EOFError, OSError) as e:
+                return f"its process ended ({e!r})"
+            if number != self._number:
+                continue  # the answer to an earlier batch, in which it drew nothing
+            if status == "ok" and sorted(answer) == owned:
+                for i, p in answer.items():
+                    paths[i] = p
+                return None
+            return answer.strip().splitlines()[-1] if status == "error" else "a wrong answer"
+
+    def _end(self, k: int) -> None:
+        """Kill worker ``k`` (a straggler or a failure): it draws nothing more."""
+        p, conn = self._workers[k]
+        p.kill()
+        p.join(timeout=5.0)
+        self._used.discard(k)
 
     def close(self) -> None:
         """End the workers: one that was never sent a figure is killed at once (it may still
         be importing Matplotlib: a command that failed on its input does not wait for it);
         the others are sent None and joined (killed if one does not end)."""
         for k, (p, conn) in enumerate(self._workers):
-            if k in self._used:
+            sender = self._senders.get(k)
+            idle = sender is None or not sender.is_alive()  # else its batch is still unread
+            if k in self._used and p.is_alive() and idle:
                 with contextlib.suppress(OSError, ValueError):
                     conn.send(None)
             else:
@@ -243,6 +315,25 @@ class FigureWorkers:
                 p.join(timeout=5.0)
             conn.close()
         self._workers = []
+
+
+def _each(indices) -> Callable[[], int | None]:
+    """A claim function that hands out ``indices`` in turn, then None."""
+    it = iter(indices)
+    return lambda: next(it, None)
+
+
+def _timed(run, jobs, claim, slowest: list) -> dict:
+    """``run(jobs, claim)``, with ``slowest[0]`` the longest time between two claims."""
+    last = [time.perf_counter()]
+
+    def timed_claim():
+        now = time.perf_counter()
+        slowest[0] = max(slowest[0], now - last[0])
+        last[0] = now
+        return claim()
+
+    return run(jobs, timed_claim)
 
 
 def start(n: int | None = None) -> FigureWorkers | None:

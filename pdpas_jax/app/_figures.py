@@ -527,6 +527,21 @@ def run_figure_jobs(jobs: Sequence[tuple[str, tuple]]) -> list[Path | None]:
             finish_saves()  # every PNG on disk before the paths are handed out
 
 
+def run_claimed(jobs: Sequence[tuple[str, tuple]], claim: Callable[[], int | None]) -> dict:
+    """Draw the jobs of `figure_jobs` (``(function, arguments)``) whose indices ``claim()``
+    hands out, until it gives None, on this process's figure pool; ``{index: path}`` (None
+    where a job drew nothing), every PNG on disk when it returns (`_figure_workers`)."""
+    out: dict[int, Path | None] = {}
+    with shared_pool().lock:
+        try:
+            while (i := claim()) is not None:
+                name, args = jobs[i]
+                out[i] = _JOBS[name](*args)
+        finally:
+            finish_saves()
+    return out
+
+
 def draw_figure_jobs(jobs, meanwhile: Callable[[], Any] | None = None) -> tuple[list[Path], Any]:
     """Draw ``jobs`` (`figure_jobs`) in the process's figure workers where it has them
     (`_figure_workers.active`), else here, while ``meanwhile()`` runs (after them, here);
