@@ -46,13 +46,16 @@ _SCRIPT = textwrap.dedent(
     if mode == "killed":
         workers._workers[0][0].kill()
         workers._workers[0][0].join()
+    if mode == "lost":  # the claims' lock held by a process that never releases it
+        fw.LOCK_TIMEOUT_S = 0.5
+        workers._claims.lock.acquire()
     best, other, errors, events = F._synthetic_drop()
     sols = {"paper": other, "best": best}
     jobs = F.figure_jobs(out / "workers", sols, None, events, errors)
 
     def meanwhile():  # until the worker has claimed a figure (not when it was killed)
         t0 = time.perf_counter()
-        while mode != "killed" and time.perf_counter() - t0 < 60.0:
+        while mode not in ("killed", "lost") and time.perf_counter() - t0 < 60.0:
             if workers._claims.owned(1, len(jobs)):
                 break
             time.sleep(0.01)
@@ -130,6 +133,14 @@ def test_a_dead_worker_leaves_every_figure_here(tmp_path):
     names = _same_files(tmp_path, r)
     assert r["drawn_here"] == len(names)  # it claimed none: nothing to warn about
     assert r["warnings"] == []
+
+
+def test_a_lost_claim_table_leaves_every_figure_here(tmp_path):
+    r = _draw(tmp_path, "lost")
+    names = _same_files(tmp_path, r)
+    assert r["drawn_here"] == len(names)
+    assert len(r["warnings"]) == 1 and "claim table was lost" in r["warnings"][0]
+    assert not r["worker_alive"]
 
 
 @pytest.mark.parametrize("mode", ["raises", "stalls"])

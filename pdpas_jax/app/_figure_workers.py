@@ -57,6 +57,9 @@ MAX_JOBS = 64
 #: worker still drawing one it claimed, at least (and twice its own slowest figure at most
 #: more); then the worker is ended and its figures drawn here.
 STRAGGLER_WAIT_S = 0.3
+#: s a process waits for the claim table's lock (held for microseconds) before it takes the
+#: table as lost (its holder died with it) and draws every figure left itself
+LOCK_TIMEOUT_S = 5.0
 
 _ACTIVE: FigureWorkers | None = None
 
@@ -154,13 +157,23 @@ class _Claims:
         self.owner = ctx.Array("i", MAX_JOBS, lock=False)
         self.lock = ctx.Lock()
 
+    @contextlib.contextmanager
+    def _held(self):
+        # a worker killed while it held the lock (a straggler, or a crash) never releases it
+        if not self.lock.acquire(timeout=LOCK_TIMEOUT_S):
+            raise _ClaimsLost("the figure claims' lock was not released")
+        try:
+            yield
+        finally:
+            self.lock.release()
+
     def reset(self, n: int) -> None:
-        with self.lock:
+        with self._held():
             for i in range(MAX_JOBS):
                 self.owner[i] = 0 if i < n else self.HERE  # past the batch: never free
 
     def claim(self, order: Sequence[int], who: int) -> int | None:
-        with self.lock:
+        with self._held():
             for i in order:
                 if self.owner[i] == 0:
                     self.owner[i] = who
@@ -168,8 +181,12 @@ class _Claims:
         return None
 
     def owned(self, who: int, n: int) -> list[int]:
-        with self.lock:
+        with self._held():
             return [i for i in range(n) if self.owner[i] == who]
+
+
+class _ClaimsLost(RuntimeError):
+    """The claim table's lock is held by a process that is gone."""
 
 
 def _send(conn, batch, error: list) -> None:
@@ -199,6 +216,7 @@ class FigureWorkers:
         self._used: set[int] = set()  # the workers sent figures
         self._number = 0  # the batches sent
         self._senders: dict[int, threading.Thread] = {}  # the last batch's, per worker
+        self._lost = False  # the claim table's lock died with a worker: draw here only
         for k in range(n):
             parent, child = ctx.Pipe()
             p = ctx.Process(
@@ -225,12 +243,16 @@ class FigureWorkers:
         from ._figures import run_claimed
 
         n = len(jobs)
-        if n > MAX_JOBS:  # pragma: no cover - more figures than a drop has
-            return run_claimed([j[:2] for j in jobs], _each(range(n))), meanwhile()
+        if n > MAX_JOBS or self._lost or not self._workers:  # more than a drop has, or lost
+            return _listed(run_claimed([j[:2] for j in jobs], _each(range(n))), n), meanwhile()
         order = sorted(range(n), key=lambda i: -jobs[i][2])
         self._number += 1
         batch = (self._number, [j[:2] for j in jobs], order)
-        self._claims.reset(n)
+        try:
+            self._claims.reset(n)
+        except _ClaimsLost:
+            self._lose()
+            return _listed(run_claimed(batch[1], _each(range(n))), n), meanwhile()
         # Sent by a thread each: a drop's tables are megabytes, more than a pipe holds, and a
         # worker still drawing its warm-up reads them only after it.
         senders = {}
@@ -246,15 +268,28 @@ class FigureWorkers:
         paths: list[Any] = [None] * n
         slowest = [0.0]
 
-        def claim():
-            return self._claims.claim(order, _Claims.HERE)
+        drawn: set[int] = set()
 
-        for i, p in _timed(run_claimed, batch[1], claim, slowest).items():
-            paths[i] = p
+        def claim():
+            i = self._claims.claim(order, _Claims.HERE)
+            if i is not None:
+                drawn.add(i)
+            return i
+
+        try:
+            for i, p in _timed(run_claimed, batch[1], claim, slowest).items():
+                paths[i] = p
+            # every figure is claimed: who has which is final (read before any worker ends)
+            owned_by = {k: self._claims.owned(k + 1, n) for k in senders}
+        except _ClaimsLost:  # the workers are ended and the rest is drawn here
+            self._lose()
+            rest = [i for i in range(n) if i not in drawn]
+            for i, p in run_claimed(batch[1], _each(rest)).items():
+                paths[i] = p
+            return paths, value
         deadline = time.perf_counter() + max(STRAGGLER_WAIT_S, 2.0 * slowest[0])
         redraw: list[int] = []
-        for k in senders:
-            owned = self._claims.owned(k + 1, n)
+        for k, owned in owned_by.items():
             if not owned:
                 continue  # it drew nothing (its answer, empty, is skipped with the next batch)
             reason = self._answer(k, deadline, owned, paths)
@@ -289,6 +324,17 @@ class FigureWorkers:
                 return None
             return answer.strip().splitlines()[-1] if status == "error" else "a wrong answer"
 
+    def _lose(self) -> None:
+        """The claim table is lost: every worker is ended; this process draws from now on."""
+        warnings.warn(
+            "the figure workers' claim table was lost; the figures are drawn here",
+            RuntimeWarning,
+            stacklevel=3,
+        )
+        self._lost = True
+        for k in range(len(self._workers)):
+            self._end(k)
+
     def _end(self, k: int) -> None:
         """Kill worker ``k`` (a straggler or a failure): it draws nothing more."""
         p, conn = self._workers[k]
@@ -315,6 +361,11 @@ class FigureWorkers:
                 p.join(timeout=5.0)
             conn.close()
         self._workers = []
+
+
+def _listed(drawn: dict, n: int) -> list:
+    """`run_claimed`'s ``{index: path}`` as the list of ``n`` paths (None where not drawn)."""
+    return [drawn.get(i) for i in range(n)]
 
 
 def _each(indices) -> Callable[[], int | None]:
