@@ -33,17 +33,41 @@ def test_console_exit_keeps_status_output_and_exit_handlers(tmp_path):
     assert not (tmp_path / "out").exists()
 
 
+def _loaded_after(imports: str, prefixes: tuple[str, ...]) -> list[str]:
+    """The modules starting with one of ``prefixes`` that a fresh interpreter has loaded
+    after running ``imports``."""
+    found = f"sorted(m for m in sys.modules if m.startswith({prefixes!r}))"
+    code = f"import json, sys; {imports}; print(json.dumps({found}))"
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
 def test_process_path_imports_no_simulator_or_scipy_signal():
     # `pdpas process` imports the pipeline and the best method; the simulator (scipy.interpolate,
     # scipy.signal) and scipy.signal cost ~0.8 s of every run's start and none of it is used there
-    code = (
-        "import sys, pdpas_jax.app._cli, pdpas_jax.app._pipeline, pdpas_jax.app._best; "
-        "print(sorted(m for m in sys.modules if m.startswith(('scipy.signal', "
-        "'scipy.interpolate', 'pdpas_jax._sim'))))"
-    )
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stderr
-    assert r.stdout.strip() == "[]"
+    imports = "import pdpas_jax.app._cli, pdpas_jax.app._pipeline, pdpas_jax.app._best"
+    assert _loaded_after(imports, ("scipy.signal", "scipy.interpolate", "pdpas_jax._sim")) == []
+
+
+def test_help_and_usage_errors_import_neither_jax_nor_pandas():
+    # the package's names are imported on first use: `pdpas --help`, a usage error and a bare
+    # `import pdpas_jax` pay milliseconds, not JAX's and pandas' ~0.9 s
+    imports = "import pdpas_jax; from pdpas_jax.app._cli import _parser; _parser()"
+    assert _loaded_after(imports, ("jax", "pandas", "matplotlib", "scipy")) == []
+
+
+def test_every_public_name_resolves():
+    import pdpas_jax as pj
+
+    names = set(pj._LAZY) | set(pj._SIM_NAMES)
+    assert len(pj._LAZY) >= 100 and {"strapdown", "load_drop", "ekf_filter"} <= names
+    assert names <= set(dir(pj))
+    for name in sorted(names):
+        assert getattr(pj, name) is not None, name
+    from pdpas_jax._core import earth
+
+    assert pj.geodetic_to_ned is earth.geodetic_to_ned  # the same object, not a copy
 
 
 def test_second_process_prefetches_the_programs_of_the_first(tmp_path):

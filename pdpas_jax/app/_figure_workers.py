@@ -84,13 +84,15 @@ def default_count() -> int:
 
 
 def _may_fork() -> bool:
-    """Linux, one thread, no JAX backend started (`start` forks only then)."""
+    """Linux, one thread, no JAX backend started (`start` forks only then).
+
+    It imports JAX (the command needs it anyway): the worker inherits the imported module
+    rather than importing it again (forked before JAX's import, a warm ``pdpas process`` of
+    the short drop took 0.3 s more CPU and no less wall time)."""
     if not sys.platform.startswith("linux") or threading.active_count() != 1:
         return False
-    try:
-        from jax._src import xla_bridge
-    except ImportError:  # pragma: no cover - JAX is a dependency
-        return True
+    from jax._src import xla_bridge
+
     return not xla_bridge.backends_are_initialized()
 
 
