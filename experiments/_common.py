@@ -12,6 +12,19 @@ import jax
 RESULTS = Path(__file__).resolve().parent / "results"
 
 
+def _shared_data() -> Path:
+    """``../shared/data`` beside the checkout (a git worktree sits deeper: the first parent
+    that holds it)."""
+    for p in Path(__file__).resolve().parents:
+        if (p / "shared" / "data").is_dir():
+            return p / "shared" / "data"
+    return Path(__file__).resolve().parents[2] / "shared" / "data"
+
+
+#: the workplace's shared data (never copied into the repo)
+SHARED = _shared_data()
+
+
 def median_time(fn: Callable[[], object], repeats: int = 5) -> float:
     """Median wall time of ``fn()`` in seconds, after one untimed warm-up call."""
     jax.block_until_ready(fn())

@@ -38,13 +38,8 @@ from pdpas_jax import (  # noqa: E402
 )
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _common import target, write_results  # noqa: E402
+from _common import SHARED, target, write_results  # noqa: E402
 
-SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
-for _p in Path(__file__).resolve().parents:
-    if (_p / "shared" / "data").is_dir():
-        SHARED = _p / "shared" / "data"
-        break
 STARTS = np.radians(np.arange(0.0, 360.0, 45.0))
 
 

@@ -57,13 +57,8 @@ import pdpas_jax as pj  # noqa: E402
 from pdpas_jax.app import process_drop  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _common import target, target_range, write_results  # noqa: E402
+from _common import SHARED, target, target_range, write_results  # noqa: E402
 
-SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
-for _p in Path(__file__).resolve().parents:
-    if (_p / "shared" / "data").is_dir():
-        SHARED = _p / "shared" / "data"
-        break
 LOG = SHARED / "px4-log376"
 YAWS_DEG = np.arange(0.0, 360.0, 45.0)
 

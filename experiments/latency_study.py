@@ -33,10 +33,9 @@ import pdpas_jax as pj  # noqa: E402
 from pdpas_jax.app import process_drop  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _common import target, write_results  # noqa: E402
+from _common import SHARED, target, write_results  # noqa: E402
 from external_px4 import data_licence, import_log, load  # noqa: E402
 
-SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
 LATENCIES_S = (0.0, 0.1, 0.25)
 SECONDS = 300.0
 

@@ -108,6 +108,7 @@ if TYPE_CHECKING:
     from ._data.fixes import fixes_from_drop as fixes_from_drop
     from ._data.fixes import imu_from_drop as imu_from_drop
     from ._data.fixes import origin_of as origin_of
+    from ._data.gaps import bridge_gaps as bridge_gaps
     from ._data.importers import import_kf_gins as import_kf_gins
     from ._data.importers import import_navego as import_navego
     from ._data.importers import import_pyins as import_pyins

@@ -48,6 +48,7 @@ _NAMES: dict[str, tuple[str, str]] = {
     "recorded_programs": ("_executables", "recorded_programs"),
     "replay": ("_realtime", "replay"),
     "replay_inputs": ("_realtime", "replay_inputs"),
+    "replay_errors": ("_realtime", "errors_against_truth"),
     "refit_drop": ("_refit", "refit_drop"),
     "StepLog": ("_steps", "StepLog"),
     "UnitCalibration": ("_unit", "UnitCalibration"),
