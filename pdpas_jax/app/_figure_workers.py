@@ -45,8 +45,9 @@ from typing import Any
 __all__ = ["figure_workers", "active", "default_count", "FigureWorkers"]
 
 #: Worker processes by default, where the process may run on 2 cores or more: one worker and
-#: this process share the figures (two workers and this one on 2 cores drew a short drop's
-#: figures faster, but slowed the load and filter steps they overlap by 0.3 s).
+#: this process share the figures (with two workers beside it on 2 cores, dealt their shares
+#: in advance, the figures were drawn faster but the load and filter steps they overlap took
+#: 0.3 s longer).
 DEFAULT_WORKERS = 1
 #: A worker's niceness increment: its import and warm-up yield the cores to the command's own
 #: steps; on a busy machine it draws fewer figures (they are claimed, not dealt: `draw`).
@@ -66,7 +67,7 @@ _ACTIVE: FigureWorkers | None = None
 
 def default_count() -> int:
     """``PDPAS_FIGURE_WORKERS`` if set (an integer >= 0), else `DEFAULT_WORKERS` where the
-    process may run on that many cores, else 0."""
+    process may run on 2 cores or more, else 0."""
     env = os.environ.get("PDPAS_FIGURE_WORKERS", "").strip()
     if env:
         try:
