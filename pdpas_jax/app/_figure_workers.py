@@ -243,11 +243,11 @@ class FigureWorkers:
         `STRAGGLER_WAIT_S` (or twice this process's slowest figure, if longer) after this
         process ran out of figures, or one that fails (an error, its process gone), is ended
         and its figures drawn here."""
-        from ._figures import run_claimed
+        from ._figures import run_claimed, run_figure_jobs
 
         n = len(jobs)
         if n > MAX_JOBS or self._lost or not self._workers:  # more than a drop has, or lost
-            return _listed(run_claimed([j[:2] for j in jobs], _each(range(n))), n), meanwhile()
+            return run_figure_jobs([j[:2] for j in jobs]), meanwhile()
         order = sorted(range(n), key=lambda i: -jobs[i][2])
         self._number += 1
         batch = (self._number, [j[:2] for j in jobs], order)
@@ -255,7 +255,7 @@ class FigureWorkers:
             self._claims.reset(n)
         except _ClaimsLost:
             self._lose()
-            return _listed(run_claimed(batch[1], _each(range(n))), n), meanwhile()
+            return run_figure_jobs(batch[1]), meanwhile()
         # Sent by a thread each: a drop's tables are megabytes, more than a pipe holds, and a
         # worker still drawing its warm-up reads them only after it.
         senders = {}
@@ -364,11 +364,6 @@ class FigureWorkers:
                 p.join(timeout=5.0)
             conn.close()
         self._workers = []
-
-
-def _listed(drawn: dict, n: int) -> list:
-    """`run_claimed`'s ``{index: path}`` as the list of ``n`` paths (None where not drawn)."""
-    return [drawn.get(i) for i in range(n)]
 
 
 def _each(indices) -> Callable[[], int | None]:

@@ -520,11 +520,9 @@ def run_figure_jobs(jobs: Sequence[tuple[str, tuple]]) -> list[Path | None]:
     """Draw ``(function, arguments)`` jobs of `figure_jobs` one after the other on this
     process's figure pool; every PNG is on disk when it returns. A job's path is None where it
     drew nothing (no such quantity)."""
-    with shared_pool().lock:
-        try:
-            return [_JOBS[name](*args) for name, args in jobs]
-        finally:
-            finish_saves()  # every PNG on disk before the paths are handed out
+    order = iter(range(len(jobs)))
+    drawn = run_claimed(jobs, lambda: next(order, None))
+    return [drawn[i] for i in range(len(jobs))]
 
 
 def run_claimed(jobs: Sequence[tuple[str, tuple]], claim: Callable[[], int | None]) -> dict:

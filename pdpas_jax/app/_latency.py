@@ -51,7 +51,6 @@ a log; a drop's fixes carry the contract's measurement times.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 
 import jax.numpy as jnp
@@ -150,7 +149,6 @@ def estimate_latency(t, V, fixes) -> tuple[float, dict]:
     gain = float(rss[zero] - rss[i])
     needed = CHI2_1_999 * float(rss[i]) / max(n_eff, 1.0)
     edge = i in (0, len(rss) - 1)
-    tau = float(tau)
     info = {
         "estimate_s": tau,
         "baseline_fixes": m,
@@ -218,6 +216,6 @@ def correct_latency(
         "source": "the fixes' velocity changes against the IMU's read earlier (_latency)",
         "passes": passes,
     }
-    if math.isfinite(total) and applied:
+    if applied:
         return out, shift_fixes(fixes, total), info
     return first, fixes, info

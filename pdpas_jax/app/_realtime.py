@@ -418,7 +418,7 @@ class RealtimeEstimator:
         for a in range(0, t.size, self.chunk_len):
             b = min(a + self.chunk_len, t.size)
             state, out = _filter_step_jit(state, self._chunk(t[a:b], dth[a:b], dv[a:b]),
-                                          self._no_fixes())  # fmt: skip
+                                          self._padded(_empty_fixes()))  # fmt: skip
             pieces.append(jax.tree.map(lambda x, n=b - a: np.asarray(x)[:n], jax.device_get(out)))
         return jax.tree.map(lambda *xs: np.concatenate(xs), *pieces)
 
@@ -433,9 +433,10 @@ class RealtimeEstimator:
             padded(t, t[-1]), padded(dth, 0.0), padded(dv, 0.0), np.arange(self.chunk_len) < t.size
         )
 
-    def _no_fixes(self) -> GpsFixes:
-        z, z3 = np.full(self.max_fixes, np.nan), np.full((self.max_fixes, 3), np.nan)
-        return GpsFixes(z, z, z, z, z3, z3, z3)
+    def _padded(self, fixes: GpsFixes) -> GpsFixes:
+        """``fixes`` padded with NaN rows to the compiled fix capacity."""
+        m = self.max_fixes - fixes.t.size
+        return GpsFixes(*(np.concatenate([x, np.full((m,) + x.shape[1:], np.nan)]) for x in fixes))
 
     def _inflate_gaps(self) -> None:
         """Grow the covariance by every bridged span the state has reached (its last real
@@ -472,9 +473,7 @@ class RealtimeEstimator:
             # the latest, one per IMU interval as the filter requires.
             fixes = _take(fixes, np.arange(fixes.t.size) >= fixes.t.size - self.max_fixes)
         chunk = self._chunk(t, dth, dv)
-        m = self.max_fixes - fixes.t.size
-        gps = GpsFixes(*(np.concatenate([x, np.full((m,) + x.shape[1:], np.nan)]) for x in fixes))
-        self._state, out = _filter_step_jit(self._state, chunk, gps)
+        self._state, out = _filter_step_jit(self._state, chunk, self._padded(fixes))
         out = jax.device_get(out)
         self._t = float(t[-1])
         rows = jax.tree.map(lambda x: np.asarray(x)[:n], out)
