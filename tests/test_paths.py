@@ -195,6 +195,25 @@ def test_killed_publish_is_rolled_forward(tmp_path):
     assert not done.exists() and not half.exists()
 
 
+def test_interrupted_publish_of_a_process_still_exiting_is_rolled_forward(tmp_path):
+    """A killed run frees the lock on OUT before its process is gone (SIGKILL closes its files
+    first): the run that takes the lock next completes the publish even though the writer's
+    id still names a live process (here: this one)."""
+    out = tmp_path / "out"
+    (out / "a").mkdir(parents=True)
+    (out / "a" / "f").write_text("new a")  # moved before the kill
+    alive = out / temp_name("tmp", "campaign")  # this process: alive
+    (alive / "b").mkdir(parents=True)
+    (alive / "b" / "f").write_text("new b")
+    (alive / COMPLETE_MARKER).write_text("1")
+    with OutputSet(out) as outs:
+        outs.path("c").mkdir()
+        outs.publish()
+    assert (out / "b" / "f").read_text() == "new b" and (out / "c").is_dir()
+    assert not alive.exists()
+    assert [p for p in os.listdir(out) if p.startswith(".pdpas-")] == []
+
+
 def test_replace_files_refuses_names_leaving_the_folder(tmp_path):
     with pytest.raises(DropError, match="leaves the output folder"):
         replace_files(tmp_path, {"../x.csv": lambda p: p.write_text("x")})

@@ -46,7 +46,6 @@ from .._data.io import (
     clean_stale,
     pause_point,
     replace_files,
-    stale_entries,
     swap_in,
     temp_name,
 )
@@ -184,9 +183,14 @@ def _on_sigterm(signum, frame):
 
 def _recover(out: Path) -> None:
     """Finish what killed runs left in ``out`` (under the lock): a staging folder with the
-    complete marker is published (roll forward); other stale temporary entries are removed."""
-    for p in sorted(stale_entries(out)):
-        if p.name.startswith(".pdpas-tmp-") and (p / COMPLETE_MARKER).is_file():
+    complete marker is published (roll forward); other stale temporary entries are removed.
+
+    The marker is written only under the lock, by the run publishing, so a marker seen while
+    holding the lock is a publish that no longer runs, whether or not its process still looks
+    alive: a run killed with SIGKILL releases its lock (the kernel closes its files) a moment
+    before it becomes a zombie, and the run waiting for the lock wakes in that moment."""
+    for p in sorted(out.glob(".pdpas-tmp-*")):
+        if p.is_dir() and not p.is_symlink() and (p / COMPLETE_MARKER).is_file():
             _publish_entries(p, out)
     clean_stale(out)
 
