@@ -13,15 +13,22 @@
   forward); the horizontal RMS against truth of the filtered rows (GPS phase) and of the
   output at each chunk's newest sample.
 
+* ArduPilot DataFlash logs named with ``--ardupilot`` (none ship with the repo or ``../shared``:
+  e.g. the ArduCopter 3.1 logs of 2014 in github.com/joeydouglas/dataflash_logs): the replay
+  with the receiver's stated noise and with ``adapt_noise`` (``pdpas replay --adapt-noise``)
+  against the smoothed solution, and the gate's recoveries (``pdpas_jax.app._innovations``);
+  rows only, no targets.
+
 The log's licence (BSD 3-clause, Lorenz Meier; ``../shared/data/px4-log376/LICENSE``) travels
 with the results (``data_licence``).
 
-Run: ``python experiments/realtime_flights.py``; writes
+Run: ``python experiments/realtime_flights.py [--ardupilot LOG.bin ...]``; writes
 ``experiments/results/realtime_flights.json``.
 """
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import sys
 import tempfile
@@ -58,20 +65,17 @@ def _rows(outs):
     return jax.tree.map(lambda *xs: np.concatenate(xs), *(o.rows for o in outs))
 
 
-def px4() -> dict:
-    with tempfile.TemporaryDirectory() as tmp, warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        folder = Path(tmp) / "px4-log376"
-        if main(["import", "px4", str(LOG), "--out", str(folder)]):
-            raise RuntimeError("pdpas import px4 failed")
-        drop = pj.load_drop(folder, allow_gaps=True)
-    drop, gaps = pj.bridge_gaps(drop)
-    res = process_drop(drop, ("best",), progress=None, log=StepLog(None), gps_latency_s=0.0)
+def _against_smoothed(drop, runs: dict, latency: float = 0.0) -> dict:
+    """Each replay of ``runs`` (``{name: RealtimeEstimator.from_drop keywords}``) against the
+    smoothed solution of ``pdpas process`` (best method, the fixes at ``latency`` on both
+    sides): fixes taken and rejected, horizontal RMS and maximum, the share of samples within
+    3 sigma, the recoveries of the gate (``_innovations``)."""
+    res = process_drop(drop, ("best",), progress=None, log=StepLog(None), gps_latency_s=latency)
     ref = res.frames["best"]
     ref_t = ref["t"].to_numpy() - drop.epoch
-    out = {"dropouts_bridged": [round(g.length_s, 3) for g in gaps if not g.small]}
-    for name, g in (("grown", gaps), ("not_grown", ())):
-        est = RealtimeEstimator.from_drop(drop, chunk_s=1.0, gaps=g)
+    out = {}
+    for name, kw in runs.items():
+        est = RealtimeEstimator.from_drop(drop, chunk_s=1.0, fix_delay_s=latency, **kw)
         imu, fixes = replay_inputs(drop, est)
         outs = replay(est, imu, fixes)
         rows = _rows(outs)
@@ -81,16 +85,59 @@ def px4() -> dict:
         e = r - s
         h = np.hypot(e[:, 0], e[:, 1])
         within = np.mean(np.abs(e[:, :2]) <= 3.0 * rows.sigma[:, :2])
+        rejected = rows.updates.rejected
         out[name] = {
             "fixes": int(len(fixes.t)),
             "taken": int(sum(o.fixes_applied for o in outs)),
             "rejected": int(sum(o.fixes_rejected for o in outs)),
+            "rejected_position": int(rejected[:, 0].sum()),
+            "rejected_velocity": int(rejected[:, 1].sum()),
             "horiz_rms_vs_smoothed_m": float(np.sqrt(np.mean(h**2))),
             "horiz_max_vs_smoothed_m": float(h.max()),
             "within_3sigma": float(within),
+            "recoveries_t": [round(x, 2) for x in est.recoveries],
+            "noise_sigma_factor_end": (
+                None if est.noise_adapter is None else est.noise_adapter.sigma_factor().tolist()
+            ),
             "heading_known_after_s": float(est.ready_t - est.filter_args[0].t),
         }
-        print(f"  PX4 log 376, covariance {name.replace('_', ' ')}: {out[name]}", flush=True)
+        print(f"  {name.replace('_', ' ')}: {out[name]}", flush=True)
+    return out
+
+
+def px4() -> dict:
+    with tempfile.TemporaryDirectory() as tmp, warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        folder = Path(tmp) / "px4-log376"
+        if main(["import", "px4", str(LOG), "--out", str(folder)]):
+            raise RuntimeError("pdpas import px4 failed")
+        drop = pj.load_drop(folder, allow_gaps=True)
+    drop, gaps = pj.bridge_gaps(drop)
+    print("PX4 log 376:", flush=True)
+    out = {"dropouts_bridged": [round(g.length_s, 3) for g in gaps if not g.small]}
+    out.update(_against_smoothed(drop, {"grown": dict(gaps=gaps), "not_grown": dict(gaps=())}))
+    return out
+
+
+def ardupilot(logs: list[Path]) -> dict:
+    """ArduPilot DataFlash logs given on the command line (none ship with the repo or
+    ``../shared``; e.g. the ArduCopter 3.1 logs of github.com/joeydouglas/dataflash_logs):
+    the replay with the stated receiver noise and with ``adapt_noise``."""
+    out = {}
+    for log in logs:
+        with tempfile.TemporaryDirectory() as tmp, warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            folder = Path(tmp) / "log"
+            if main(["import", "ardupilot", str(log), "--out", str(folder)]):
+                raise RuntimeError(f"pdpas import ardupilot {log} failed")
+            drop = pj.load_drop(folder, allow_gaps=True)
+            drop, gaps = pj.bridge_gaps(drop)
+            print(f"{log.name}:", flush=True)
+            runs = {
+                "stated_noise": dict(gaps=gaps),
+                "adapted_noise": dict(gaps=gaps, adapt_noise=True),
+            }
+            out[log.name] = _against_smoothed(drop, runs)
     return out
 
 
@@ -131,7 +178,18 @@ def data_licence() -> dict:
 
 
 def run() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument(
+        "--ardupilot",
+        nargs="*",
+        type=Path,
+        default=[],
+        metavar="LOG.bin",
+        help="ArduPilot DataFlash logs to replay as well (rows, no targets)",
+    )
+    args = ap.parse_args()
     p, n = px4(), navego()
+    a = ardupilot(args.ardupilot)
     g, ng = p["grown"], p["not_grown"]
     true, late, stated = n["true_stamps"], n["late_stamps"], n["late_stated"]
     targets = [
@@ -151,7 +209,7 @@ def run() -> None:
             False,
         ),  # fmt: skip
         target(
-            "PX4 log 376 without the growth over dropouts: fixes rejected (diverges)",
+            "PX4 log 376 without the growth over dropouts: fixes rejected (the growth matters)",
             float(ng["rejected"]),
             50.0,
             "fixes",
@@ -179,7 +237,9 @@ def run() -> None:
             False,
         ),  # fmt: skip
     ]
-    write_results(__file__, targets, px4_log376=p, navego=n, data_licence=data_licence())
+    write_results(
+        __file__, targets, px4_log376=p, navego=n, ardupilot=a, data_licence=data_licence()
+    )
 
 
 if __name__ == "__main__":

@@ -285,6 +285,11 @@ def _parser() -> argparse.ArgumentParser:
     rep.add_argument("--realtime", action="store_true", help="pace at the recorded rate")
     rep.add_argument("--repair", action="store_true", help="repair recoverable input problems")
     rep.add_argument(
+        "--adapt-noise", action="store_true",
+        help="raise the receiver's stated position and velocity noise where the innovations "
+        "show it too small (as the fixes arrive)",
+    )  # fmt: skip
+    rep.add_argument(
         "--gps-latency", type=_seconds, default=0.0, metavar="S",
         help="the fixes' latency behind their stamps, s (a flight log's receiver-to-logger "
         "delay): each fix is fused at its measurement time, the filter running S behind the "

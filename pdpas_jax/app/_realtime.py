@@ -19,8 +19,9 @@ streaming form of :func:`pdpas_jax.ekf_filter`, so both are the same code) one c
   IMU noise model; a fix that arrives with a later time than the chunk's last sample is held
   for the next chunk, a fix older than the state is counted as late and dropped.
 
-Reported sigma: the filter's, with the position sigma floored in quadrature at the stated
-per-fix sigma (the median of the fixes applied so far), as the pipeline does: the receiver's
+Reported sigma: the filter's, with the position sigma floored in quadrature at the per-fix
+sigma (the median of the fixes applied so far; stated, or adapted for a flight), as the
+pipeline does: the receiver's
 error is correlated over minutes, which the filter's white-noise measurement model cannot
 know, so after blending the position can be no better than one fix.
 
@@ -44,11 +45,17 @@ from .._core.state import Imu, NavState
 from .._data.fixes import fixes_from_drop, imu_from_drop, origin_of
 from .._estimation.error_dynamics import ATT, VEL
 from .._estimation.events import specific_force_g
-from .._estimation.gps import GpsFixes, sigma3
+from .._estimation.gps import GpsFixes, position_difference_n, sigma3
 from .._estimation.step import FilterOutput, FilterState
 from .._estimation.streaming import ImuChunk, filter_init, filter_step
 from ._best import filter_initial_covariance
 from ._flight import ALIGN_HOLD_S, flight_noise, gap_growth, heading_start
+from ._innovations import (
+    RECOVER_AFTER_S,
+    RECOVER_FIXES,
+    MeasurementAdapter,
+    recovery_variances,
+)
 from ._prepare import flight_start_state, start_state
 from ._records import PRE_ROLL_S, slice_imu
 from ._sensor_model import noise_spec
@@ -125,6 +132,15 @@ class RealtimeEstimator:
         origin: ``(lat_rad, lon_rad, h_m)`` of the tangent plane for ``r_t``.
         f_level_g: ``|f|`` before first motion, g (the exit detector's reference level).
         gps_from: use fixes after this time only; ``None``: from 0.5 s after the detected exit.
+        gaps: bridged IMU spans ahead, ``(time of the last real sample before, (15,)
+            variance)`` (:func:`gap_variances`).
+        fix_delay_s: the fixes' delay behind their stamps, s (`step`).
+        adapt_noise: scale the receiver's position and velocity noise by the innovations as
+            the fixes arrive, raised only (:class:`._innovations.MeasurementAdapter`).
+
+    Whatever ``adapt_noise`` says, once ``RECOVER_FIXES`` position fixes in a row were
+    rejected over ``RECOVER_AFTER_S`` the covariance is grown so that the gate opens again
+    (:func:`._innovations.recovery_variances`; :attr:`recoveries` lists when).
 
     >>> import jax; jax.config.update("jax_enable_x64", True)
     >>> import pdpas_jax as pj
@@ -151,6 +167,7 @@ class RealtimeEstimator:
         gps_from: float | None = None,
         gaps=(),
         fix_delay_s: float = 0.0,
+        adapt_noise: bool = False,
     ):
         if chunk_len < 1 or max_fixes < 1:
             raise ValueError(f"chunk_len and max_fixes must be >= 1: {chunk_len}, {max_fixes}")
@@ -190,6 +207,12 @@ class RealtimeEstimator:
         self.kind = "drop"
         self.ready_t = float(initial.t)  # when a live run has its first output
         self.heading_held = True  # a flight's yaw bank held its heading (False: never did)
+        # the receiver's noise adapted to the innovations (flights; _innovations)
+        self.noise_adapter = MeasurementAdapter() if adapt_noise else None
+        self._gate = np.asarray(self._state.params.gate_chi2)
+        self._rejected_run = 0  # position fixes rejected since the last one taken
+        self._last_rejected = None  # (dr_n, dv_n, pos sigma, vel sigma) of the latest
+        self.recoveries: list[float] = []  # times the gate was reopened (_innovations)
 
     # ------------------------------------------------------------------ construction
 
@@ -202,6 +225,7 @@ class RealtimeEstimator:
         progress=None,
         gaps=(),
         fix_delay_s: float = 0.0,
+        adapt_noise: bool = False,
     ) -> RealtimeEstimator:
         """Initialise from a drop's data up to first motion (the pipeline's IC functions).
 
@@ -217,7 +241,9 @@ class RealtimeEstimator:
         (:func:`gap_variances`) as the state reaches it. ``fix_delay_s``: the fixes'
         latency behind their stamps (a flight log's receiver-to-logger delay, ``pdpas replay
         --gps-latency``): each is fused at its measurement time, the filter running that far
-        behind the newest sample and its output predicted forward (`step`).
+        behind the newest sample and its output predicted forward (`step`). ``adapt_noise``:
+        raise the receiver's noise where the innovations show it understated
+        (:mod:`._innovations`, ``pdpas replay --adapt-noise``).
         """
         s = drop.settings
         imu_all = imu_from_drop(drop)
@@ -227,8 +253,9 @@ class RealtimeEstimator:
         if s.kind == "flight" or k0 < MIN_SAMPLES_BEFORE_START:
             # a flight, or a record that starts in motion (no aircraft phase to start from)
             return cls._from_flight(
-                drop, chunk_s, max_gps_rate_hz, progress, gaps, fix_delay_s=fix_delay_s
-            )
+                drop, chunk_s, max_gps_rate_hz, progress, gaps, fix_delay_s=fix_delay_s,
+                adapt_noise=adapt_noise,
+            )  # fmt: skip
         t0 = float(t_all[k0])
         known = jax.tree.map(lambda x: x[: k0 + 1], imu_all)  # the data before the start
         log = StepLog(progress)
@@ -243,7 +270,7 @@ class RealtimeEstimator:
         f_level = float(np.median(f_g[before])) if before.any() else 1.0
         return cls._built(
             drop, ic, errors, cov0, noise, t_all, k0, chunk_s, max_gps_rate_hz, gaps,
-            f_level_g=f_level, fix_delay_s=fix_delay_s,
+            f_level_g=f_level, fix_delay_s=fix_delay_s, adapt_noise=adapt_noise,
         )  # fmt: skip
 
     @classmethod
@@ -472,19 +499,55 @@ class RealtimeEstimator:
             # More fixes than the compiled capacity (a faster receiver than sized for): keep
             # the latest, one per IMU interval as the filter requires.
             fixes = _take(fixes, np.arange(fixes.t.size) >= fixes.t.size - self.max_fixes)
+        if self.noise_adapter is not None:
+            f_pos, f_vel = self.noise_adapter.sigma_factor()
+            fixes = fixes._replace(
+                pos_sigma_m=fixes.pos_sigma_m * f_pos, vel_sigma_m_s=fixes.vel_sigma_m_s * f_vel
+            )
         chunk = self._chunk(t, dth, dv)
         self._state, out = _filter_step_jit(self._state, chunk, self._padded(fixes))
         out = jax.device_get(out)
         self._t = float(t[-1])
         rows = jax.tree.map(lambda x: np.asarray(x)[:n], out)
-        applied = rows.updates.applied[:, 0]
+        upd = rows.updates
+        applied = upd.applied[:, 0]
+        # The row each fix landed on (the interval (t[k-1], t[k]] that holds it).
+        k = np.minimum(np.searchsorted(t, fixes.t, side="left"), n - 1)
         if applied.any():
             self._last_fix_t = float(rows.nav.t[np.flatnonzero(applied)[-1]])
-            # The row each fix landed on (the interval (t[k-1], t[k]] that holds it).
-            k = np.minimum(np.searchsorted(t, fixes.t, side="left"), n - 1)
             used = applied[k]
             self._fix_sigmas.extend(np.median(fixes.pos_sigma_m[used], axis=1).tolist())
+        self._count_rejections(rows, fixes, k)
+        if self.noise_adapter is not None:
+            self.noise_adapter.update(self._t, upd.nis, upd.dof, self._gate)
         return rows
+
+    def _count_rejections(self, rows: FilterOutput, fixes: GpsFixes, k: np.ndarray) -> None:
+        """Track the position fixes rejected in a row; reopen the gate where they are too
+        many for too long (:func:`._innovations.recovery_variances`)."""
+        upd = rows.updates
+        for j in np.argsort(fixes.t, kind="stable"):
+            row = k[j]
+            if upd.applied[row, 0]:
+                self._rejected_run = 0
+            elif upd.rejected[row, 0]:
+                self._rejected_run += 1
+                nav = jax.tree.map(lambda x, row=row: x[row], rows.nav)
+                llh = np.array([fixes.lat_rad[j], fixes.lon_rad[j], fixes.h_m[j]])
+                dr = np.asarray(position_difference_n(llh, nav.lat_rad, nav.lon_rad, nav.h_m))
+                self._last_rejected = (
+                    dr, fixes.v_n[j] - nav.v_n, fixes.pos_sigma_m[j], fixes.vel_sigma_m_s[j]
+                )
+        if (
+            self._rejected_run >= RECOVER_FIXES
+            and self._t - self._last_fix_t >= RECOVER_AFTER_S
+            and self._last_rejected is not None
+        ):
+            var = recovery_variances(*self._last_rejected)
+            cov = self._state.cov.at[:9, :9].add(jnp.diag(jnp.asarray(var)))
+            self._state = self._state._replace(cov=cov)
+            self.recoveries.append(self._t)
+            self._rejected_run = 0
 
     def _output(self, rows, ahead, latency: float) -> RealtimeOutput:
         """The output at the newest sample: the last filtered row, or the prediction to it
@@ -680,7 +743,10 @@ def replay_command(args) -> int:
         )
     t0 = time.perf_counter()
     delay = float(getattr(args, "gps_latency", 0.0) or 0.0)
-    est = RealtimeEstimator.from_drop(drop, chunk_s=args.chunk_s, gaps=gaps, fix_delay_s=delay)
+    est = RealtimeEstimator.from_drop(
+        drop, chunk_s=args.chunk_s, gaps=gaps, fix_delay_s=delay,
+        adapt_noise=bool(getattr(args, "adapt_noise", False)),
+    )  # fmt: skip
     print(
         f"  initialised at t = {est.state_t:.3f} s from {est.initial_conditions.source} "
         f"in {time.perf_counter() - t0:.2f} s ({est.chunk_len} samples, "
@@ -721,6 +787,27 @@ def replay_command(args) -> int:
         f"{sum(o.fixes_rejected for o in outs)} rejected, {est.late_fixes} late; "
         f"compilations: {compilations()}"
     )
+    if est.noise_adapter is not None:
+        pos, vel = est.noise_adapter.sigma_factor()
+        print(
+            f"  receiver noise adapted to the innovations: sigma x {pos:.2f} (position), "
+            f"x {vel:.2f} (velocity) at the end"
+        )
+    else:
+        offered = np.concatenate([o.rows.updates.dof for o in outs if o.rows is not None]) > 0
+        rejected = np.concatenate([o.rows.updates.rejected for o in outs if o.rows is not None])
+        for b, name in enumerate(("position", "velocity")):
+            if offered[:, b].sum() >= 50 and rejected[:, b].sum() > 0.05 * offered[:, b].sum():
+                print(
+                    f"  {int(rejected[:, b].sum())} of {int(offered[:, b].sum())} {name} fixes "
+                    f"rejected: the receiver's stated {name} noise may be too small "
+                    "(--adapt-noise raises it where the innovations show it)"
+                )
+    for t in est.recoveries:
+        print(
+            f"  t = {t:.2f} s: {RECOVER_FIXES} position fixes rejected in a row over "
+            f"{RECOVER_AFTER_S:g} s: covariance grown, the gate reopened"
+        )
     print("\nlatency per chunk (ms)   first   median      p95      max   real-time factor")
     print(
         f"  {lat['chunks']:5d} chunks       {lat['first_chunk_s'] * 1e3:8.1f} "
