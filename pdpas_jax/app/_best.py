@@ -670,6 +670,12 @@ def best_solution(
     }
     if inp.start is not None:
         diagnostics["start"] = inp.start
+    if n_err > 15:
+        prior = np.sqrt(np.diagonal(np.asarray(inp.cov0))[15:n_err])
+        check = sensor_prior_check(np.asarray(smooth.sensor[k0])[: n_err - 15], prior)
+        diagnostics["sensor_prior_check"] = check
+        if check["beyond"]:
+            diagnostics["warnings"] = [check["warning"]]
     track = None
     if sensor_track:
         track = {"gyro_bias": smooth.gyro_bias, "accel_bias": smooth.accel_bias}
@@ -678,6 +684,59 @@ def best_solution(
         # their smoothed 1-sigma (N, n_err - 9): biases, then scale factors and misalignments
         track["sigma"] = np.asarray(smooth.sigma)[: inp.n, 9:]
     return Solution("best", smooth.nav, sigma, fitted, diagnostics, track)
+
+
+#: fitted scale factors and misalignments further than this many prior sigmas from zero are
+#: reported: a Gaussian prior puts 6e-7 of its mass there (per state)
+PRIOR_Z_REPORT = 5.0
+_SENSOR_NAMES = tuple(
+    f"{what} {axis}"
+    for what in ("gyro scale", "accel scale", "gyro misalignment", "accel misalignment")
+    for axis in "xyz"
+)
+
+
+def sensor_prior_check(values: np.ndarray, prior_sigma: np.ndarray) -> dict:
+    """The fitted scale factors and misalignments against the datasheet class's prior.
+
+    A fitted value many prior sigmas from zero is no error of the sensor class the drop's
+    datasheet names (``SensorPrior``); the filter's extra states are then absorbing something
+    the model lacks (a fix latency, vibration, a time offset, units), and the states next to
+    them (biases, attitude) may be off with it. Reported, not corrected.
+
+    Args:
+        values: (m,) fitted extra states (dimensionless scale factors, rad), in the order of
+            ``multirate.EXTENDED_STATE``.
+        prior_sigma: (m,) their prior 1-sigmas.
+
+    Returns:
+        ``{"max_prior_z", "beyond": [{"state", "value", "prior_sigma", "z"}], "warning"}``,
+        ``beyond`` the states past `PRIOR_Z_REPORT` (a warning sentence where any).
+    """
+    # Rounded (z to 0.01, the value to 1e-6: a ppm or a microradian) so that a drop's summary
+    # is the same alone and in a campaign, whose batch changes the fit's last bits.
+    z = np.abs(values) / prior_sigma
+    beyond = [
+        {
+            "state": _SENSOR_NAMES[i],
+            "value": round(float(values[i]), 6),
+            "prior_sigma": float(prior_sigma[i]),
+            "z": round(float(z[i]), 2),
+        }
+        for i in np.flatnonzero(z > PRIOR_Z_REPORT)
+    ]
+    out = {"max_prior_z": round(float(z.max()), 2), "beyond": beyond, "warning": None}
+    if beyond:
+        worst = max(beyond, key=lambda b: b["z"])
+        unit = (1e6, "ppm") if "scale" in worst["state"] else (1e3, "mrad")
+        out["warning"] = (
+            f"best: the fitted {worst['state']} is {worst['value'] * unit[0]:.0f} {unit[1]}, "
+            f"{worst['z']:.0f} times the prior sigma of the sensor's class "
+            f"({worst['prior_sigma'] * unit[0]:.0f} {unit[1]}; {len(beyond)} state(s) beyond "
+            f"{PRIOR_Z_REPORT:g}): not an error such a sensor has; the filter is absorbing one "
+            "its model lacks (a fix latency, vibration, a time offset, units?)"
+        )
+    return out
 
 
 def sigma_rpy_at(sigma: dict, k: int) -> list[float]:

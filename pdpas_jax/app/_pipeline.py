@@ -285,7 +285,8 @@ def finish_drop(drop: Drop, prep: Prepared, solutions: dict, log: StepLog) -> Pr
             for m, sol in solutions.items()
         },
         "errors": _json_errors(errs),
-        "warnings": list(drop.warnings),
+        "warnings": list(drop.warnings)
+        + [w for sol in solutions.values() for w in sol.diagnostics.get("warnings", ())],
         "steps": log.steps,
     }
     if s.kind == "flight" or prep.gaps:
@@ -422,6 +423,9 @@ def process_command(args: argparse.Namespace) -> int:
     tag = _executables.drop_tag("process", args.drop, (methods, cal, bool(args.repair)))
     with _executables.remembered(tag):
         result = _process_and_write(args, methods, calibration)
+    for sol in result.solutions.values():
+        for w in sol.diagnostics.get("warnings", ()):
+            print(f"warning: {w}")
     print_error_table(result)
     print(f"done in {time.perf_counter() - t0:.1f} s: {Path(args.out) / 'trajectory.csv'}")
     print(f"report: {Path(args.out) / 'report.html'}")
