@@ -109,3 +109,18 @@ def test_cli_replay_adapts_the_noise_when_asked(gap_drop, tmp_path, capsys):
     assert main(["replay", str(folder), "--adapt-noise"]) == 0
     out = capsys.readouterr().out
     assert "receiver noise adapted to the innovations: sigma x 1.00 (position)" in out
+
+
+def test_cli_replay_says_when_the_stated_noise_looks_too_small(gap_drop, tmp_path, capsys):
+    sim = gap_drop[0]
+    gps = sim.drop.gps
+    cols = [c for c in gps.columns if c.startswith("vel_sigma")]
+    assert cols
+    bad = dataclasses.replace(sim.drop, gps=gps.assign(**{c: gps[c] / 20.0 for c in cols}))
+    from pdpas_jax import write_drop
+
+    write_drop(tmp_path / "drop", bad)
+    assert main(["replay", str(tmp_path / "drop")]) == 0
+    out = capsys.readouterr().out
+    assert "velocity fixes rejected: the receiver's stated velocity noise may be too small" in out
+    assert "--gps-latency" not in out.split("rejected:")[-1]  # a drop's fixes carry their times

@@ -793,15 +793,20 @@ def replay_command(args) -> int:
             f"  receiver noise adapted to the innovations: sigma x {pos:.2f} (position), "
             f"x {vel:.2f} (velocity) at the end"
         )
-    else:
+    elif any(o.rows is not None for o in outs):
         offered = np.concatenate([o.rows.updates.dof for o in outs if o.rows is not None]) > 0
         rejected = np.concatenate([o.rows.updates.rejected for o in outs if o.rows is not None])
         for b, name in enumerate(("position", "velocity")):
             if offered[:, b].sum() >= 50 and rejected[:, b].sum() > 0.05 * offered[:, b].sum():
+                lag = (
+                    "" if est.kind != "flight" or delay else
+                    "; or the fixes lag their stamps: --gps-latency S (pdpas process estimates "
+                    "it from the whole record)"
+                )  # fmt: skip
                 print(
                     f"  {int(rejected[:, b].sum())} of {int(offered[:, b].sum())} {name} fixes "
                     f"rejected: the receiver's stated {name} noise may be too small "
-                    "(--adapt-noise raises it where the innovations show it)"
+                    f"(--adapt-noise raises it where the innovations show it){lag}"
                 )
     for t in est.recoveries:
         print(
