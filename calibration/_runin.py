@@ -343,8 +343,10 @@ def _conditioning_weights(lag_d, lag_t, bus2, corr2, white2, bus_s, receiver_s, 
     """Weights ``a`` with ``E[e_bus(t) | d] = a @ d`` (Gaussian conditioning, Rasmussen &
     Williams 2006 eq. 2.19) and the posterior variance of ``e_bus(t)``."""
     K, k = _covariances(lag_d, lag_t, bus2, corr2, white2, bus_s, receiver_s, memo)
-    cf = np.linalg.cholesky(K)
-    a = np.linalg.solve(cf.T, np.linalg.solve(cf, k))
+    # One LU solve of K (2/3 n^3): a Cholesky factor's two triangular systems solved by NumPy's
+    # general solve (it has no triangular one) cost 1/3 + 4/3 n^3, and n is every fix of the
+    # run-in (~1,000 on a ten-minute drop: 0.3 s of its start, measured)
+    a = np.linalg.solve(K, k)
     return a, float(max(bus2 - k @ a, 0.0))
 
 
