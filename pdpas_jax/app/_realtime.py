@@ -20,10 +20,10 @@ streaming form of :func:`pdpas_jax.ekf_filter`, so both are the same code) one c
   for the next chunk, a fix older than the state is counted as late and dropped.
 
 Reported sigma: the filter's, with the position sigma floored in quadrature at the per-fix
-sigma (the median of the fixes applied so far; stated, or adapted for a flight), as the
-pipeline does: the receiver's
-error is correlated over minutes, which the filter's white-noise measurement model cannot
-know, so after blending the position can be no better than one fix.
+sigma (the median of the fixes applied so far; as stated, or as raised with ``adapt_noise``),
+as the pipeline does: the receiver's error is correlated over minutes, which the filter's
+white-noise measurement model cannot know, so after blending the position can be no better
+than one fix.
 
 Host work per chunk is NumPy on at most one chunk of data; the filter step is one compiled
 XLA call, its output (one row per sample) copied back once.
@@ -207,7 +207,7 @@ class RealtimeEstimator:
         self.kind = "drop"
         self.ready_t = float(initial.t)  # when a live run has its first output
         self.heading_held = True  # a flight's yaw bank held its heading (False: never did)
-        # the receiver's noise adapted to the innovations (flights; _innovations)
+        # the receiver's noise raised by the innovations (adapt_noise; _innovations)
         self.noise_adapter = MeasurementAdapter() if adapt_noise else None
         self._gate = np.asarray(self._state.params.gate_chi2)
         self._rejected_run = 0  # position fixes rejected since the last one taken
@@ -526,18 +526,21 @@ class RealtimeEstimator:
         """Track the position fixes rejected in a row; reopen the gate where they are too
         many for too long (:func:`._innovations.recovery_variances`)."""
         upd = rows.updates
+        latest = None
         for j in np.argsort(fixes.t, kind="stable"):
-            row = k[j]
-            if upd.applied[row, 0]:
+            if upd.applied[k[j], 0]:
                 self._rejected_run = 0
-            elif upd.rejected[row, 0]:
+            elif upd.rejected[k[j], 0]:
                 self._rejected_run += 1
-                nav = jax.tree.map(lambda x, row=row: x[row], rows.nav)
-                llh = np.array([fixes.lat_rad[j], fixes.lon_rad[j], fixes.h_m[j]])
-                dr = np.asarray(position_difference_n(llh, nav.lat_rad, nav.lon_rad, nav.h_m))
-                self._last_rejected = (
-                    dr, fixes.v_n[j] - nav.v_n, fixes.pos_sigma_m[j], fixes.vel_sigma_m_s[j]
-                )
+                latest = j
+        if latest is not None:  # the latest rejected fix against the state it was tested on
+            j, row = latest, k[latest]
+            nav = jax.tree.map(lambda x: x[row], rows.nav)
+            llh = np.array([fixes.lat_rad[j], fixes.lon_rad[j], fixes.h_m[j]])
+            dr = np.asarray(position_difference_n(llh, nav.lat_rad, nav.lon_rad, nav.h_m))
+            self._last_rejected = (
+                dr, fixes.v_n[j] - nav.v_n, fixes.pos_sigma_m[j], fixes.vel_sigma_m_s[j]
+            )
         if (
             self._rejected_run >= RECOVER_FIXES
             and self._t - self._last_fix_t >= RECOVER_AFTER_S
