@@ -35,6 +35,11 @@ def walk(x0, steps, *, scale):
 walk_jit = jax.jit(walk, static_argnames=("scale",))
 steps = jnp.linspace(0.0, 1.0, 257)
 started = None
+if sys.argv[2:] in (["plain-only"], ["plain-first"]):  # the program run without the runner
+    walk_jit(jnp.float64(0.3), steps, scale=0.5)
+    if sys.argv[2:] == ["plain-only"]:
+        print(json.dumps({}))
+        sys.exit(0)
 if sys.argv[2:] == ["ahead"]:  # compiled in the background from stand-ins of the same shapes
     started = _executables.compile_ahead("walk", walk_jit, jnp.float64(0.0), steps * 0, scale=0.5)
 if sys.argv[2:] == ["load"]:  # a stored program loaded in the background (a warm run)
@@ -220,3 +225,19 @@ def test_recorded_programs_sees_each_programs_first_call():
     (jitted, args, static), = seen.values()
     assert list(seen) == ["double"] and jitted is double
     assert args[0].shape == (3,) and static == {"k": 2}
+
+
+def test_entry_stored_after_a_plain_run_from_jaxs_cache_loads(tmp_path):
+    """A process that ran the program without the runner got JAX's executable from JAX's own
+    persistent cache (filled by another process); the entry it then stores must be compiled
+    afresh: an executable loaded from a serialized entry serializes incompletely, and the next
+    process failed to run it ("Function ... not found")."""
+    root = tmp_path / "cache"
+    assert run(root, "plain-only")[0] == {}  # JAX's persistent cache filled, no stored entry
+    second, err = run(root, "plain-first")
+    assert "CacheWarning" not in err
+    assert second["counts"]["compiled"] == 1 and second["counts"]["loaded"] == 0
+    third, err = run(root)
+    assert "CacheWarning" not in err, err
+    assert third["counts"]["loaded"] == 1 and third["counts"]["compiled"] == 0
+    assert third["last"] == second["last"]

@@ -305,7 +305,8 @@ def call(name: str, jitted, *args, **static):
             out = jax.block_until_ready(compiled(*args))  # errors surface here, not later
             _counts["loaded"] += 1
         except Exception as e:  # truncated, corrupt or foreign entry: compile instead
-            _report("executable", f"cannot load {path.name} ({type(e).__name__}); compiling")
+            why = type(e).__name__ + (f": {str(e).splitlines()[0][:160]}" if str(e) else "")
+            _report("executable", f"cannot load {path.name} ({why}); compiling")
             path.unlink(missing_ok=True)
         else:
             with _lock:
@@ -377,14 +378,25 @@ def _timed_load(name: str, path: Path, background: bool = False):
     return compiled
 
 
+#: a compiler option at its default value (fast math is off in XLA unless asked for): it
+#: changes JAX's in-process compilation key, not the code (`_compile_and_store`)
+_FRESH = {"xla_cpu_enable_fast_math": False}
+
+
 def _compile_and_store(name: str, key: str, path: Path, jitted, args, static):
     # Compiled afresh, not taken from the persistent compilation cache: an XLA:CPU executable
     # that was itself loaded from a serialized entry does not serialize completely (loading
     # it again fails with "Function ... not found"). This costs one full compilation after
-    # an edit of the package, which a new set of entries needs anyway.
+    # an edit of the package, which a new set of entries needs anyway. `_FRESH` makes it
+    # afresh in this process too: without a compiler option of its own, ``.compile()``
+    # returns the executable the process already holds for the program, which JAX loaded
+    # from its persistent cache where the program ran before without the runner (a library
+    # call before ``pdpas_jax.app.main`` in one process, with another process having filled
+    # the cache: two test files side by side stored such an entry, and the next process to
+    # load it failed).
     t0, c0 = time.perf_counter(), time.process_time()
     with _persistent_cache_bypassed():
-        compiled = jitted.lower(*args, **static).compile()
+        compiled = jitted.lower(*args, **static).compile(compiler_options=_FRESH)
     _tally(name, 2, time.perf_counter() - t0, time.process_time() - c0)
     _counts["compiled"] += 1
     try:
