@@ -99,6 +99,9 @@ def _against_smoothed(drop, runs: dict, latency: float = 0.0) -> dict:
             "noise_sigma_factor_end": (
                 None if est.noise_adapter is None else est.noise_adapter.sigma_factor().tolist()
             ),
+            "process_noise_scale_end": (
+                None if est.noise_adapter is None else est.noise_adapter.q_scale
+            ),
             "heading_known_after_s": float(est.ready_t - est.filter_args[0].t),
         }
         print(f"  {name.replace('_', ' ')}: {out[name]}", flush=True)

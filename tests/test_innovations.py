@@ -16,16 +16,18 @@ from pdpas_jax.app._realtime import RealtimeEstimator, replay, replay_inputs
 GATE = np.array([np.inf, 15.1, 18.4, 21.1])  # chi-square 0.9999 quantiles for 0..3 rows
 
 
-def _closed_loop(true_scale, chunks=300, fixes_per_chunk=5, seed=0):
+def _closed_loop(true_scale, chunks=300, fixes_per_chunk=5, seed=0, state=1.0):
     """Feed the adapter the NIS a filter would see when the receiver's true variance is
     ``true_scale`` (position, velocity) times the stated one and the filter uses the adapter's
-    scale (H P H^T neglected: NIS = chi2(3) * true / used)."""
+    scale (H P H^T neglected: NIS = chi2(3) * true / used); ``state``: a factor on both
+    blocks' innovation variance that only the process noise's scale answers (a state that
+    drifted further than its covariance: NIS * state / q_scale)."""
     rng = np.random.default_rng(seed)
     ad = MeasurementAdapter()
     true_scale = np.asarray(true_scale, float)
     for c in range(chunks):
         chi2 = np.sum(rng.standard_normal((fixes_per_chunk, 2, 3)) ** 2, axis=2)
-        nis = chi2 * true_scale / ad.scale
+        nis = chi2 * true_scale / ad.scale * max(state / ad.q_scale, 1.0)
         ad.update(float(c), nis, np.full((fixes_per_chunk, 2), 3), GATE)
     return ad
 
@@ -37,8 +39,16 @@ def test_adapter_finds_an_understated_velocity_noise_and_leaves_the_position_alo
     assert ad.changes[1] >= 3  # at most a doubling per test: several steps to 9
 
 
+def test_both_blocks_inconsistent_move_the_process_noise_not_the_receiver():
+    ad = _closed_loop((1.0, 1.0), state=6.0)
+    assert np.all(ad.scale == 1.0)
+    assert 6.0 / 1.6 < ad.q_scale < 6.0 * 1.6, ad.q_scale
+    assert ad.changes[2] >= 2
+
+
 def test_adapter_raises_only_and_keeps_a_consistent_noise():
-    assert np.all(_closed_loop((1.0, 1.0)).scale < 1.5)
+    ad = _closed_loop((1.0, 1.0))
+    assert np.all(ad.scale < 1.5) and ad.q_scale < 1.5
     # a conservative receiver (stated variance 10x the true one): kept, never lowered
     assert np.all(_closed_loop((0.1, 0.1)).scale == 1.0)
 

@@ -15,22 +15,31 @@ right noise the sum is chi-square with the summed degrees of freedom. Once the s
 the block's variance scale is multiplied by ``sum(nis) / sum(dof)``, at most doubled or halved
 per test (``MAX_STEP``) and kept within ``[MIN_SCALE, MAX_SCALE]``, and the sums start again:
 the NIS was computed with the current scale, so the product converges to the scale that makes
-the innovations consistent. A fix's NIS enters clipped at its gate threshold, so one outlier
-moves the scale no more than a fix just at the gate. The scale is raised only: a live filter
-follows the receiver's slowly varying error, which therefore hardly shows in its innovations,
+the innovations consistent. Where both blocks are too large at once (one outside its band,
+the other above its expectation: the two sums restart together, so one crosses first), the
+process noise's scale moves instead (the IMU noise model's variances, ``q_scale``): the
+state, not the receiver, is then what the fixes disagree with (a coast that drifted, fixes
+that lag their stamps). A fix's NIS enters clipped at its gate threshold, so one outlier
+moves a scale no more than a fix just at the gate. The receiver's scales are raised only (the
+process noise's may come back down to 1): a live filter follows the receiver's slowly
+varying error, which therefore hardly shows in its innovations,
 so a small NIS does not show the receiver to be better than it states (``pdpas process`` may
 lower a flight's noise from the whole pass and its smoother; a live filter raising its
 confidence from a few innovations would understate its sigma).
 
-Measured (Dec 2026; ArduCopter 3.1 DataFlash logs of 2014, whose receiver states 0.1 m/s for
-its velocity, replayed with the recovery below against ``pdpas process``'s smoothed solution):
-with the adaptation the velocity fixes rejected fell from 833 of 1,500 to 56 and the horizontal
-RMS from 3.49 to 1.11 m on one log, from 874 of 1,664 to 29 and from 5.10 to 1.67 m on another.
-It is not the default because it cannot tell which block is wrong once the other has corrupted
-the state: on NaveGo's synthetic flight (first 120 s) with its velocity sigma stated ten times
-too small (0.005 m/s) it raised both blocks to their bound and ended 102 m RMS from truth,
-against 7.9 m without it; with the fixes stamped 0.25 s late and the latency unstated, 59 m
-against 10.3 m. With the stated noise right (NaveGo) it moved nothing.
+Measured (Dec 2026; replayed with the recovery below; horizontal RMS and fixes rejected):
+
+* ArduCopter 3.1 DataFlash logs of 2014 (their receiver states 0.1 m/s for its velocity),
+  against ``pdpas process``'s smoothed solution: 20:44, 3.49 m and 833 of 1,500 fixes
+  rejected with the stated noise, 1.17 m and 66 with the adaptation; 20:04, 5.10 m and 874
+  of 1,664, 1.45 m and 35.
+* NaveGo's synthetic flight against truth: its velocity sigma stated ten times too small
+  (first 120 s), 7.86 -> 7.06 m; its fixes stamped 0.25 s late and the latency unstated
+  (300 s), 10.3 -> 6.39 m; as stated, 0.546 m either way.
+* PX4 log 376, against the smoothed solution: 0.330 -> 0.360 m, no fix rejected either way.
+
+Before the process-noise branch, the receiver's scales alone made the first two NaveGo cases
+102 and 59 m (both blocks raised to their bound); it stays opt-in until more logs are seen.
 
 **The recovery** (:func:`recovery_variances`). An INS that drifted further than its covariance
 admits (a manoeuvre its attitude or biases were not ready for, a bridged dropout longer than
@@ -66,25 +75,46 @@ RECOVER_ATT_SIGMA_RAD = math.radians(10.0)  # attitude sigma added by a recovery
 
 
 class MeasurementAdapter:
-    """Recursive variance scales of the receiver's position and velocity noise (module doc).
+    """Recursive variance scales of the receiver's position and velocity noise, and of the
+    process noise where both blocks are inconsistent at once (module docstring).
 
-    ``scale``: (2,) variance factors on the stated ``[position, velocity]`` noise, 1 at the
-    start; ``changes``: how many times each moved; ``history``: ``(t, position scale,
-    velocity scale)`` after each chunk."""
+    ``scale``: (2,) variance factors on the stated ``[position, velocity]`` noise;
+    ``q_scale``: the factor on the IMU noise model's variances; all 1 at the start.
+    ``changes``: how many times each of the three moved; ``history``: ``(t, position scale,
+    velocity scale, process noise scale)`` after each chunk."""
 
     def __init__(self) -> None:
         self.scale = np.ones(2)
-        self.changes = np.zeros(2, int)
+        self.q_scale = 1.0
+        self.changes = np.zeros(3, int)
         self._nis = np.zeros(2)
         self._dof = np.zeros(2)
-        self.history: list[tuple[float, float, float]] = []
+        self.history: list[tuple[float, float, float, float]] = []
 
     def sigma_factor(self) -> np.ndarray:
         """(2,) factors on the stated sigmas (the square roots of `scale`)."""
         return np.sqrt(self.scale)
 
+    def _test(self, b: int) -> tuple[int, float]:
+        """Block ``b``'s verdict ``(+1 | -1 | 0, sum(nis) / sum(dof))``: above, below or inside
+        the band (0 also while the sums hold fewer than `MIN_DOF` rows)."""
+        total, n = self._nis[b], self._dof[b]
+        if n < MIN_DOF:
+            return 0, 1.0
+        if total > float(_chi2_quantile(n, Z)):
+            return 1, total / n
+        if total < float(_chi2_quantile(n, -Z)):
+            return -1, total / n
+        return 0, total / n
+
+    def _moved(self, k: int, old: float, ratio: float) -> float:
+        step = float(np.clip(ratio, 1.0 / MAX_STEP, MAX_STEP))
+        new = float(np.clip(old * step, MIN_SCALE, MAX_SCALE))
+        self.changes[k] += new != old
+        return new
+
     def update(self, t: float, nis: np.ndarray, dof: np.ndarray, gate: np.ndarray) -> None:
-        """Add one chunk's updates and test each block.
+        """Add one chunk's updates and test.
 
         Args:
             t: the chunk's last time, s (for `history`).
@@ -99,16 +129,24 @@ class MeasurementAdapter:
                 x = min(nis[k, b], gate[d]) if np.isfinite(gate[d]) else nis[k, b]
                 self._nis[b] = FORGETTING * self._nis[b] + x
                 self._dof[b] = FORGETTING * self._dof[b] + d
-            total, n = self._nis[b], self._dof[b]
-            if n < MIN_DOF:
-                continue
-            if not float(_chi2_quantile(n, -Z)) <= total <= float(_chi2_quantile(n, Z)):
-                step = float(np.clip(total / n, 1.0 / MAX_STEP, MAX_STEP))
-                new = float(np.clip(self.scale[b] * step, MIN_SCALE, MAX_SCALE))
-                self.changes[b] += new != self.scale[b]
-                self.scale[b] = new
-                self._nis[b] = self._dof[b] = 0.0
-        self.history.append((float(t), float(self.scale[0]), float(self.scale[1])))
+        (vp, rp), (vv, rv) = self._test(0), self._test(1)
+        # both too large (one significantly, the other above its expectation): the process
+        # model, not the receiver (the two sums restart together, so one crosses its band
+        # first while the other is on its way)
+        if (vp > 0 and rv > 1.0 and self._dof[1] >= MIN_DOF) or (
+            vv > 0 and rp > 1.0 and self._dof[0] >= MIN_DOF
+        ):
+            self.q_scale = self._moved(2, self.q_scale, min(rp, rv))
+            self._nis[:] = self._dof[:] = 0.0
+        elif vp < 0 and vv < 0 and self.q_scale > MIN_SCALE:  # both small: that undone first
+            self.q_scale = self._moved(2, self.q_scale, max(rp, rv))
+            self._nis[:] = self._dof[:] = 0.0
+        else:
+            for b, (v, r) in enumerate(((vp, rp), (vv, rv))):
+                if v != 0:
+                    self.scale[b] = self._moved(b, self.scale[b], r)
+                    self._nis[b] = self._dof[b] = 0.0
+        self.history.append((float(t), *map(float, self.scale), self.q_scale))
 
 
 def recovery_variances(dr_n, dv_n, pos_sigma, vel_sigma) -> np.ndarray:

@@ -49,7 +49,7 @@ from .._estimation.gps import GpsFixes, position_difference_n, sigma3
 from .._estimation.step import FilterOutput, FilterState
 from .._estimation.streaming import ImuChunk, filter_init, filter_step
 from ._best import filter_initial_covariance
-from ._flight import ALIGN_HOLD_S, flight_noise, gap_growth, heading_start
+from ._flight import ALIGN_HOLD_S, flight_noise, gap_growth, heading_start, scale_noise
 from ._innovations import (
     RECOVER_AFTER_S,
     RECOVER_FIXES,
@@ -209,6 +209,7 @@ class RealtimeEstimator:
         self.heading_held = True  # a flight's yaw bank held its heading (False: never did)
         # the receiver's noise raised by the innovations (adapt_noise; _innovations)
         self.noise_adapter = MeasurementAdapter() if adapt_noise else None
+        self._noise0, self._q_applied = self._state.params.noise, 1.0
         self._gate = np.asarray(self._state.params.gate_chi2)
         self._rejected_run = 0  # position fixes rejected since the last one taken
         self._last_rejected = None  # (dr_n, dv_n, pos sigma, vel sigma) of the latest
@@ -520,6 +521,11 @@ class RealtimeEstimator:
         self._count_rejections(rows, fixes, k)
         if self.noise_adapter is not None:
             self.noise_adapter.update(self._t, upd.nis, upd.dof, self._gate)
+            q = self.noise_adapter.q_scale
+            if q != self._q_applied:  # the process noise's scale moved: into the filter
+                params = self._state.params._replace(noise=scale_noise(self._noise0, q))
+                self._state = self._state._replace(params=params)
+                self._q_applied = q
         return rows
 
     def _count_rejections(self, rows: FilterOutput, fixes: GpsFixes, k: np.ndarray) -> None:
@@ -792,9 +798,10 @@ def replay_command(args) -> int:
     )
     if est.noise_adapter is not None:
         pos, vel = est.noise_adapter.sigma_factor()
+        q = est.noise_adapter.q_scale
         print(
             f"  receiver noise adapted to the innovations: sigma x {pos:.2f} (position), "
-            f"x {vel:.2f} (velocity) at the end"
+            f"x {vel:.2f} (velocity) at the end; process noise variance x {q:.3g}"
         )
     elif any(o.rows is not None for o in outs):
         offered = np.concatenate([o.rows.updates.dof for o in outs if o.rows is not None]) > 0
