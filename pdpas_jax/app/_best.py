@@ -19,7 +19,7 @@ from .._core.state import Imu, NavState
 from .._data.drop import Drop
 from .._data.fixes import fixes_from_drop
 from .._estimation.events import Events
-from .._estimation.multirate import max_decimation, mr_filter, mr_smooth
+from .._estimation.multirate import EXTENDED_STATE, max_decimation, mr_filter, mr_smooth
 from .._estimation.noise import (
     SensorPrior,
     extended_initial_covariance,
@@ -689,10 +689,10 @@ def best_solution(
 #: fitted scale factors and misalignments further than this many prior sigmas from zero are
 #: reported: a Gaussian prior puts 6e-7 of its mass there (per state)
 PRIOR_Z_REPORT = 5.0
+# multirate.EXTENDED_STATE's names as words ("gyro_misalign_x_rad" -> "gyro misalignment x")
 _SENSOR_NAMES = tuple(
-    f"{what} {axis}"
-    for what in ("gyro scale", "accel scale", "gyro misalignment", "accel misalignment")
-    for axis in "xyz"
+    n.removesuffix("_rad").replace("misalign", "misalignment").replace("_", " ")
+    for n in EXTENDED_STATE
 )
 
 
@@ -706,7 +706,7 @@ def sensor_prior_check(values: np.ndarray, prior_sigma: np.ndarray) -> dict:
 
     Args:
         values: (m,) fitted extra states (dimensionless scale factors, rad), in the order of
-            ``multirate.EXTENDED_STATE``.
+            ``multirate.EXTENDED_STATE`` (its first m).
         prior_sigma: (m,) their prior 1-sigmas.
 
     Returns:
