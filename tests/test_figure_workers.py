@@ -54,8 +54,10 @@ _SCRIPT = textwrap.dedent(
     jobs = F.figure_jobs(out / "workers", sols, None, events, errors)
 
     def meanwhile():  # until the worker has claimed a figure (not when it was killed)
+        # The worker is niced (WORKER_NICE): beside two CPU-bound test workers on 2 cores it
+        # gets a tenth of a core, and its import and warm-up (~3 CPU s) took over 60 s once.
         t0 = time.perf_counter()
-        while mode not in ("killed", "lost") and time.perf_counter() - t0 < 60.0:
+        while mode not in ("killed", "lost") and time.perf_counter() - t0 < 240.0:
             if workers._claims.owned(1, len(jobs)):
                 break
             time.sleep(0.01)
@@ -98,7 +100,7 @@ def _draw(tmp_path: Path, mode: str) -> dict:
     env = {**os.environ, "PYTHONPATH": str(REPO), "PDPAS_CACHE_DIR": "off"}
     p = subprocess.run(
         [sys.executable, "-c", _SCRIPT, str(tmp_path), mode],
-        capture_output=True, text=True, env=env, timeout=300, cwd=tmp_path,
+        capture_output=True, text=True, env=env, timeout=420, cwd=tmp_path,
     )  # fmt: skip
     assert p.returncode == 0, p.stderr[-3000:]
     return json.loads(p.stdout.strip().splitlines()[-1])
