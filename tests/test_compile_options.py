@@ -25,3 +25,24 @@ def test_options_compile_and_compute_as_the_default():
     # the emitters may differ in the last bits (a fused multiply-add, an arctangent), no more
     np.testing.assert_allclose(np.asarray(with_options), np.asarray(plain), rtol=0, atol=4e-16)
     assert with_options.dtype == jnp.float64
+
+
+def test_matrix_products_compile_and_compute_as_the_default():
+    # the YNNPACK option changes how products are lowered (pdpas_jax/_core/compile.py)
+    version = tuple(int(x) for x in re.findall(r"\d+", jaxlib.__version__)[:2])
+    if version == (0, 10):
+        assert pj.COMPILER_OPTIONS["xla_cpu_experimental_ynn_fusion_type"] == ""
+    rng = np.random.default_rng(3)
+    A = jnp.asarray(rng.normal(size=(27, 27)) / 27.0)
+    P0 = jnp.asarray(np.eye(27))
+
+    def f(A, P):
+        def step(P, _):  # a covariance propagation: products of 27x27 and 9x27 matrices
+            P = A @ P @ A.T + 1e-3 * jnp.eye(27)
+            return P, P[:9] @ A[:, :9]
+        return jax.lax.scan(step, P, None, length=50)
+
+    with_options = jax.jit(f, compiler_options=pj.COMPILER_OPTIONS)(A, P0)
+    plain = jax.jit(f)(A, P0)
+    for a, b in zip(with_options, plain):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-12, atol=1e-15)

@@ -35,6 +35,20 @@ The option exists in jaxlib 0.10 (checked); an XLA that lacks it rejects the com
 such compile option"), so an older jaxlib gets no options (its default emitters, as before).
 Not tried on an accelerator (``xla_cpu_*`` options are fields of the debug options XLA shares
 between its backends, which a GPU compilation should accept and ignore).
+
+A second option keeps the matrix products out of YNNPACK fusions
+(``xla_cpu_experimental_ynn_fusion_type`` set to the empty list). jaxlib 0.10 hands some
+products of these programs to YNNPACK, which builds (and simplifies) its loop pipelines on the
+first run of an executable in a process, not at compilation: seen with ``perf`` as ``slinky::``
+simplifier frames during the first call only. A ``pdpas refit`` window fit of a short CDS drop
+(200 Hz, 5 s) took 52-57 ms on its first call in a process and 10-14 ms on the next, with the
+executable stored, loaded or freshly compiled alike; with the option 14-15 ms, then 9-12 ms
+(the paper's re-fit in ``pdpas process --compare``: 0.06-0.09 -> 0.03-0.06 s). The filter and
+smoother and a warm ``pdpas process`` were unchanged within the noise (27 states at 20 Hz, one
+thread: 6.8-8.3 us/sample either way on a busy machine); the smoothed trajectory moved by at most
+7e-9 m (a sigma), the fit method's by 1e-9 m, the paper method's not at all. Set only for the
+jaxlib minor version it was checked on (an experimental flag: a later XLA may drop it and
+would then reject every compilation with it).
 """
 
 from __future__ import annotations
@@ -52,7 +66,10 @@ def _options() -> dict:
     version = tuple(int(x) for x in re.findall(r"\d+", jaxlib.__version__)[:2])
     if version < (0, 10):
         return {}
-    return {"xla_cpu_use_fusion_emitters": False}
+    options: dict = {"xla_cpu_use_fusion_emitters": False}
+    if version == (0, 10):
+        options["xla_cpu_experimental_ynn_fusion_type"] = ""
+    return options
 
 
 #: ``compiler_options`` for ``jax.jit`` of the application's big programs (module docstring).
