@@ -39,6 +39,12 @@ _SCRIPT = textwrap.dedent(
                 raise RuntimeError("drawn in a worker")
             return real(*args)
         F._JOBS["uncertainty"] = uncertainty
+    if mode == "ok":
+        # Sharing, not the straggler policy ("stalls"), is checked here: on a loaded machine
+        # the niced worker, still drawing the figure it claimed after this process had drawn
+        # the rest, was ended as a straggler and its figure drawn here (10 of 10 here, a
+        # warning). At nice 0, with time to finish, it answers.
+        fw.WORKER_NICE, fw.STRAGGLER_WAIT_S = 0, 60.0
     workers = fw.start(1)
     assert workers is not None and len(workers) == 1 and fw.active() is workers
     assert fw.start(1) is None  # one set of workers per process
@@ -54,8 +60,6 @@ _SCRIPT = textwrap.dedent(
     jobs = F.figure_jobs(out / "workers", sols, None, events, errors)
 
     def meanwhile():  # until the worker has claimed a figure (not when it was killed)
-        # The worker is niced (WORKER_NICE): beside two CPU-bound test workers on 2 cores it
-        # gets a tenth of a core, and its import and warm-up (~3 CPU s) took over 60 s once.
         t0 = time.perf_counter()
         while mode not in ("killed", "lost") and time.perf_counter() - t0 < 240.0:
             if workers._claims.owned(1, len(jobs)):
