@@ -131,28 +131,37 @@ import sys, time
 sys.path.insert(0, sys.argv[1])
 import jax
 jax.config.update("jax_enable_x64", True)
-if len(sys.argv) > 2:
+entry = sys.argv[2]
+if len(sys.argv) > 3:
     from pdpas_jax.app import enable_compilation_cache
-    enable_compilation_cache(sys.argv[2])
+    enable_compilation_cache(sys.argv[3])
 import pdpas_jax as pj
 from bench_mechanization import synthetic_imu
 s0, imu = synthetic_imu(120_000)
 jax.block_until_ready(imu)
-fn = jax.jit(lambda s, i: pj.strapdown(s, i).v_n)
+if entry == "mechanize":  # the package's compiled entry point (its compiler options)
+    fn = lambda s, i: pj.mechanize(s, i, block_size=2048).v_n
+else:  # a user's own jit of the traceable function, XLA's default options
+    fn = jax.jit(lambda s, i: pj.strapdown(s, i).v_n)
 t0, c0 = time.perf_counter(), time.process_time()
 jax.block_until_ready(fn(s0, imu))
 print(time.perf_counter() - t0, time.process_time() - c0)
 """
 
 
-def first_call_fresh_process(cache: str | None = None) -> tuple[float, float]:
+def first_call_fresh_process(
+    cache: str | None = None, entry: str = "jit"
+) -> tuple[float, float]:
     """Wall and CPU seconds (all threads) of the first call in a new process (no persistent
-    cache unless ``cache``)."""
+    cache unless ``cache``): ``entry`` "jit", a ``jax.jit`` of ``pj.strapdown`` as a user
+    composes it; "mechanize", ``pj.mechanize`` (compiled with the package's options,
+    ``pj.COMPILER_OPTIONS``)."""
     env = {**os.environ, "PDPAS_CACHE_DIR": "off"}
     argv = [sys.executable, "-c", FIRST_CALL, str(Path(__file__).parent)]
     p = subprocess.run(
-        argv + ([cache] if cache else []), capture_output=True, text=True, env=env, timeout=600
-    )
+        argv + [entry] + ([cache] if cache else []),
+        capture_output=True, text=True, env=env, timeout=600,
+    )  # fmt: skip
     if p.returncode:
         raise RuntimeError(p.stderr[-2000:])
     wall, cpu = p.stdout.split()[-2:]
@@ -392,6 +401,11 @@ def main() -> None:
     n10 = 120_000
     s0, imu = synthetic_imu(n10)
     first_cold, first_cold_cpu = first_call_fresh_process()
+    entry_cold, entry_cold_cpu = first_call_fresh_process(entry="mechanize")
+    print(
+        f"first call, fresh process, no cache: jax.jit(strapdown) {first_cold:.2f} s "
+        f"({first_cold_cpu:.2f} CPU s), pj.mechanize {entry_cold:.2f} s ({entry_cold_cpu:.2f})"
+    )
     with tempfile.TemporaryDirectory() as cache:
         first_call_fresh_process(cache)  # fills the cache
         first_warm = first_call_fresh_process(cache)
@@ -490,14 +504,28 @@ def main() -> None:
             True,
         ),
         target(
-            "first call, fresh process, no compilation cache (parallel forward, 10 min)",
+            "first call, fresh process, no compilation cache (pj.mechanize, parallel, 10 min)",
+            entry_cold,
+            2.0,
+            "s",
+            True,
+        ),
+        target(
+            "first call, fresh process, no cache, CPU seconds (pj.mechanize, all threads)",
+            entry_cold_cpu,
+            2.0,
+            "s",
+            True,
+        ),
+        target(
+            "first call, fresh process, no compilation cache (a user's jax.jit of strapdown)",
             first_cold,
             2.0,
             "s",
             True,
         ),
         target(
-            "first call, fresh process, no cache, CPU seconds (all threads)",
+            "first call, fresh process, no cache, CPU seconds (jax.jit of strapdown)",
             first_cold_cpu,
             2.0,
             "s",
