@@ -241,3 +241,14 @@ def test_entry_stored_after_a_plain_run_from_jaxs_cache_loads(tmp_path):
     assert "CacheWarning" not in err, err
     assert third["counts"]["loaded"] == 1 and third["counts"]["compiled"] == 0
     assert third["last"] == second["last"]
+
+
+def test_import_statements_are_the_patterns_matches_on_every_module():
+    # the line-start scan (_import_statements) finds what findall of the pattern finds
+    from pdpas_jax.app import _executables as ex
+
+    texts = [t.decode() for _, t in ex._modules().values()]
+    texts.append("from .a import (\n    important,\n    b)\nimport x.y, z  # c\n  import w\n")
+    for text in texts:
+        assert ex._import_statements(text) == ex._IMPORT.findall(text)
+    assert len(ex._import_statements(texts[-1])) == 3

@@ -48,6 +48,10 @@ _preloaded: dict[str, object] = {}  # key -> executable load_ahead loaded, not y
 _used: dict[str, None] = {}  # entry file names call() ran in this process, in order (prefetch)
 _source_hash: str | None = None
 _module_hashes: dict[str, str] = {}
+# Per module, computed once from its file's contents (kept with them: a cached value is
+# used only while `_modules` holds the same contents object)
+_imports: dict[str, tuple[bytes, set[str]]] = {}  # the package modules it imports
+_file_digests: dict[str, tuple[bytes, bytes]] = {}  # SHA-256 of its file
 _module_files: dict[str, tuple[Path, bytes]] | None = None
 _kernels_ready = False
 _counts = {"loaded": 0, "compiled": 0, "memory": 0, "ahead": 0}
@@ -86,6 +90,23 @@ _IMPORT = re.compile(
 )
 
 
+def _import_statements(text: str) -> list[tuple[str, str, str, str]]:
+    """``_IMPORT``'s groups of every import statement of ``text`` (what ``findall`` gives, 3x
+    faster: the pattern is tried only at the starts of lines that contain "import", not at
+    every character)."""
+    found, last = [], -1
+    i = text.find("import")
+    while i >= 0:
+        start = text.rfind("\n", 0, i) + 1
+        if start != last:
+            last = start
+            m = _IMPORT.match(text, start)
+            if m:
+                found.append(tuple(g or "" for g in m.groups()))
+        i = text.find("import", i + 6)
+    return found
+
+
 def _modules() -> dict[str, tuple[Path, bytes]]:
     """Every module of the packages: name -> (file, contents), read once per process."""
     global _module_files
@@ -102,12 +123,25 @@ def _modules() -> dict[str, tuple[Path, bytes]]:
 
 
 def _imported_modules(name: str) -> set[str]:
-    """The modules of the packages that module ``name`` imports."""
+    """The modules of the packages that module ``name`` imports (parsed once per process)."""
+    return _of_file(_imports, name, lambda text: _parse_imports(name))
+
+
+def _of_file(cache: dict, name: str, compute):
+    """``compute(contents)`` of module ``name``'s file, once per contents."""
+    text = _modules()[name][1]
+    hit = cache.get(name)
+    if hit is None or hit[0] is not text:
+        hit = cache[name] = (text, compute(text))
+    return hit[1]
+
+
+def _parse_imports(name: str) -> set[str]:
     modules = _modules()
     path, text = modules[name]
     package = name if path.name == "__init__.py" else name.rpartition(".")[0]
     found: set[str] = set()
-    for dots, module, names, plain in _IMPORT.findall(text.decode("utf-8")):
+    for dots, module, names, plain in _import_statements(text.decode("utf-8")):
         if plain:
             found.update(a.split()[0] for a in plain.split(",") if a.strip())
             continue
@@ -126,7 +160,9 @@ def _imported_modules(name: str) -> set[str]:
 
 
 def module_source_hash(module: str) -> str:
-    """SHA-256 of ``module``'s file and of every package module it imports, transitively."""
+    """SHA-256 of ``module``'s file and of every package module it imports, transitively (of
+    their names and files' digests: each file is parsed and hashed once per process, however
+    many programs' closures hold it; 10 -> 1-3 ms per further program module)."""
     if module not in _module_hashes:
         modules = _modules()
         seen: set[str] = set()
@@ -140,7 +176,7 @@ def module_source_hash(module: str) -> str:
         h = hashlib.sha256()
         for name in sorted(seen):
             h.update(name.encode())
-            h.update(modules[name][1])
+            h.update(_of_file(_file_digests, name, lambda text: hashlib.sha256(text).digest()))
         _module_hashes[module] = h.hexdigest()
     return _module_hashes[module]
 
