@@ -44,5 +44,5 @@ def test_matrix_products_compile_and_compute_as_the_default():
 
     with_options = jax.jit(f, compiler_options=pj.COMPILER_OPTIONS)(A, P0)
     plain = jax.jit(f)(A, P0)
-    for a, b in zip(with_options, plain):
+    for a, b in zip(with_options, plain, strict=True):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-12, atol=1e-15)
