@@ -20,7 +20,8 @@ average is recorded with the numbers.
 
 Each fit's sigma is the fit's own (GPS noise) combined with the propagated uncertainty of the
 sensor corrections it applied (``sigma_rpy_fit_deg`` is the first alone; the coverage of both
-is reported).
+is reported). The fits are chained (``pdpas refit``'s default: each window's prior is the fits
+before it); the JSON records how many fits broke the chain (fitted again from the wide prior).
 
 Run: ``python experiments/bench_refit.py`` (``--quick``: one drop per grade;
 ``--one-process``: one process per drop, not two). Writes
@@ -148,6 +149,7 @@ def main() -> None:
                         "yaw_max_deg": float(np.max(np.abs(err[:, 2]))),
                         "tilt_max_deg": float(np.max(np.abs(err[:, :2]))),
                         "yaw_observable": f"{int(obs.sum())}/{len(fits)}",
+                        "chain_broken": sum(bool(f.get("chain_broken")) for f in fits),
                         "yaw_within_2sigma": float(np.mean(np.abs(err[:, 2]) <= 2 * sig_y)),
                         "yaw_sigma_median_deg": float(np.median(sig_y)),
                         "yaw_sigma_fit_median_deg": float(

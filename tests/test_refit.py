@@ -125,6 +125,89 @@ def test_refit_sigma_takes_up_the_corrections_uncertainty(again):
     assert np.all(np.array(f["sigma_rpy_deg"]) > np.array(f["sigma_rpy_fit_deg"]))
 
 
+def test_chained_prior_grows_by_the_gyro_errors():
+    from pdpas_jax.app._refit import PRIOR_RPY_DEG, chained_prior
+
+    sigma_c = np.zeros(24)
+    sigma_c[0:3] = [1e-5, 2e-5, 0.5e-5]  # gyro bias, rad/s: the largest counts
+    sigma_c[6:9] = 1e-3  # gyro scale factor
+    sigma_c[12:15] = 2e-3  # gyro triad rotation, rad
+    sigma_c[18:21] = 1e-3  # symmetric gyro misalignment, rad
+    var_fit = np.deg2rad([0.1, 0.2, 0.5]) ** 2
+    got = chained_prior(var_fit, sigma_c, 6.0, 2.0)
+    grow = (2e-5 * 6.0) ** 2 + (4e-3 * 2.0) ** 2
+    np.testing.assert_allclose(got, np.rad2deg(np.sqrt(var_fit + grow)), rtol=1e-12)
+    assert np.all(got > np.rad2deg(np.sqrt(var_fit)))
+    # never wider than the wide prior
+    assert np.all(chained_prior(np.ones(3), sigma_c, 6.0, 2.0) == np.asarray(PRIOR_RPY_DEG))
+
+
+def test_chain_disagrees_by_chi_square():
+    from pdpas_jax.app._refit import chain_disagrees
+
+    prior, data = np.array([0.1, 0.1, 1.0]), np.array([0.1, 0.1, 1.0])
+    # a move's spread where the prior is right: p^2 / sqrt(p^2 + s^2) = p / sqrt(2) here
+    assert not chain_disagrees([0.07, -0.07, 179.3], [0.0, 0.0, -179.3], prior, data)  # +-180
+    assert chain_disagrees([0.36, 0.0, 10.0], [0.0, 0.0, 10.0], prior, data)  # 5.1 spreads
+    assert not chain_disagrees([0.14, 0.14, 11.4], [0.0, 0.0, 10.0], prior, data)  # chi2 11.9
+    assert chain_disagrees([0.0, 0.0, 12.9], [0.0, 0.0, 10.0], prior, data)  # 4.1 spreads
+    # a yaw the window does not show (data sigma 1e150) does not count, however it moved
+    assert not chain_disagrees([0.0, 0.0, 12.9], [0.0, 0.0, 10.0], prior, [0.1, 0.1, 1e150])
+    # a narrow prior moves little where it is wrong: the small move still tells
+    assert chain_disagrees([0.0, 0.0, 10.0 + 5.0 * 1e-4], [0.0, 0.0, 10.0], [1, 1, 1e-3],
+                           [1, 1, 0.5])  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def unchained(sim, cli_run):
+    _, _, t0, t1 = cli_run
+    return refit_drop(sim.drop, t0, t1, 10.0, chain=False)
+
+
+def test_the_chain_accumulates_what_the_windows_show(cli_run, unchained, sim):
+    _, doc, _, _ = cli_run
+    assert doc["chain"] is True and unchained.info["chain"] is False
+    chained, alone = doc["fits"], unchained.fits
+    assert [f["t0"] for f in chained] == [f["t0"] for f in alone]
+    assert not any(f["chain_broken"] for f in chained)
+    y_chain = np.array([f["sigma_rpy_fit_deg"][2] for f in chained])
+    y_alone = np.array([f["sigma_rpy_fit_deg"][2] for f in alone])
+    # every window knows its yaw at least as well with the windows before it, the last better
+    assert np.all(y_chain <= y_alone * 1.001), (y_chain, y_alone)
+    assert y_chain[-1] < 0.9 * y_alone[-1], (y_chain, y_alone)
+    assert all(f["prior_rpy_deg"][2] < 10.0 for f in chained)  # chained after the lead-in
+    assert all(f["prior_rpy_deg"] == [5.0, 5.0, 10.0] for f in alone)
+    for f in chained:  # and the errors stay within 2 of the sigma that says so
+        err = (np.array(f["rpy_deg"]) - _truth_rpy(sim, f["t0"]) + 180.0) % 360.0 - 180.0
+        assert abs(err[2]) < 2.0 * f["sigma_rpy_deg"][2], (f["t0"], err, f["sigma_rpy_deg"])
+
+
+def test_a_chain_that_disagrees_is_fitted_again_from_the_wide_prior(sim, cli_run, monkeypatch):
+    # the chain's warm start turned 20 deg in yaw at every window (as a wrong chain would be):
+    # the windows' data disagree with the chained prior, and each is fitted again from the
+    # wide prior, so the error does not carry on
+    import jax.numpy as jnp
+
+    import pdpas_jax as pj
+    from pdpas_jax.app import _refit
+
+    real = _refit._state_at
+    turn = pj.quat_from_rpy(jnp.deg2rad(jnp.array([0.0, 0.0, 20.0])))
+
+    def turned(traj, k):
+        s = real(traj, k)
+        return s._replace(q_nb=pj.quat_multiply(turn, s.q_nb))
+
+    monkeypatch.setattr(_refit, "_state_at", turned)
+    _, _, t0, t1 = cli_run
+    res = refit_drop(sim.drop, t0, t1, 10.0)
+    assert all(f["chain_broken"] for f in res.fits)
+    for f in res.fits:
+        assert f["prior_rpy_deg"] == [5.0, 5.0, 10.0]
+        err = (np.array(f["rpy_deg"]) - _truth_rpy(sim, f["t0"]) + 180.0) % 360.0 - 180.0
+        assert abs(err[2]) < 1.5, (f["t0"], err)
+
+
 @pytest.mark.parametrize(
     "window, message",
     [("12", "T0:T1"), ("5:3", "T1 > T0"), ("a:b", "T0:T1"), ("0:10", "outside")],

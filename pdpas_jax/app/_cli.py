@@ -341,6 +341,12 @@ def _parser() -> argparse.ArgumentParser:
         "smoothed biases, scale factors and misalignments correct every sample) or "
         "stationary (the stationary span's biases alone, as the paper's loop)",
     )  # fmt: skip
+    ref.add_argument(
+        "--no-chain", action="store_true",
+        help="fit every window from the wide prior alone (the paper's loop); default: each "
+        "window's prior is the fits before it, carried by the INS (yaw seen in a turn is kept "
+        "through straight descent)",
+    )  # fmt: skip
     ref.add_argument("--repair", action="store_true", help="repair recoverable input problems")
     ref.set_defaults(func=_cmd_refit)
 

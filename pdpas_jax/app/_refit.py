@@ -21,6 +21,28 @@ with MATLAB's ``fminunc``. This is that loop as an interactive tool:
    window's forward run) is compiled once, ahead of time, and every later fit is a call of
    the compiled executable.
 
+Chained prior (the default; ``--no-chain``: every window from the wide prior ``PRIOR_RPY_DEG``
+alone, as the paper's loop and the paper method). A window's angles are known before its fit
+from the windows before it: the warm start is the previous fit carried through its window by
+the INS, and its error is the previous fit's own error (1-sigma ``sigma_rpy_fit_deg``) grown by
+what the corrected gyro can still get wrong over the window (:func:`chained_prior`: the gyro
+bias sigma times the window's length, and the scale-factor and misalignment sigmas times the
+angle the body turned). That is the next fit's prior, so the angles' information accumulates
+over the windows as in a filter: a window of straight descent, which shows no yaw by itself,
+keeps the yaw the turns before it showed. Simulated canopy descents (``bench_refit.py``, 6 s
+windows): the worst yaw error of a tactical unit 4.55 -> 1.07 deg, a consumer unit 3.07 ->
+1.81 deg (the worst of the fits that report yaw known: 1.26 -> 0.74 and 1.63 -> 1.31 deg),
+the tactical yaw errors within 2 of their sigma 100 -> 96 %. A window whose data disagree with
+the chained prior (:func:`chain_disagrees`: the chi-square of the three angles' moves against
+the spread that prior and data allow, over ``CHAIN_BREAK_CHI2``, p = 0.001) is fitted again
+from the wide prior (``chain_broken`` in the JSON): a wrong chain does not outlive one window.
+On a real ArduCopter 3.1 log (50 Hz consumer MEMS, slow flight; 10 s windows) 10 of 24 fits
+broke the chain, and the yaw was 5.1 deg (median) from the best method's smoothed yaw against
+9.6 deg unchained. The sensor corrections' part of the sigma is the same error in every window
+and is not reduced (added in quadrature, as below). With the chain, ``yaw_observable`` says
+the yaw is known (its whole sigma under 1 deg), from this window or the ones before. A window
+without a fit (too few fixes) restarts the chain from the wide prior.
+
 Sigma: the fit's own 1-sigma (Gauss-Newton, ``calibration.fit_euler_ic``: the GPS velocity
 noise) and, in quadrature, the uncertainty of the sensor corrections it applied: the first-order
 sensitivity of the fitted angles to constant errors of the biases, scale factors, triad
@@ -69,6 +91,7 @@ from ._steps import StepLog
 
 DEG = np.pi / 180.0
 MIN_FIXES = 3  # fixes a window needs to be fitted
+CHAIN_BREAK_CHI2 = 16.27  # chi-square of 3 angles at p = 0.001: a fit against its chained prior
 FIX_SLOTS_PER_S = 12.0  # padded fix slots per second of window (10 Hz receivers and margin)
 DEFAULT_EVERY_S = 5.0  # the paper's update interval
 PRIOR_RPY_DEG = (5.0, 5.0, 10.0)  # prior sigma about the warm start (as the paper method)
@@ -374,6 +397,33 @@ def stationary_sigmas(drop: pj.Drop, bias_sigma) -> np.ndarray:
     )
 
 
+def chained_prior(var_fit_rad2, sigma_c, every_s: float, turn_rad: float) -> np.ndarray:
+    """The next window's prior sigma (deg, roll, pitch, yaw) from this fit's own variances
+    ``var_fit_rad2`` (rad^2) and the corrections' sigmas ``sigma_c`` (`N_CORRECTIONS`): grown
+    by the gyro bias sigma over ``every_s`` and by the gyro scale-factor, triad-rotation and
+    symmetric-misalignment sigmas over the angle ``turn_rad`` the body turned in the window
+    (each the largest of its three axes), at most the wide prior `PRIOR_RPY_DEG`."""
+    sig = np.asarray(sigma_c, np.float64)
+    bias = sig[0:3].max() * every_s
+    per_rad = sig[6:9].max() + sig[12:15].max() + sig[18:21].max()
+    var = np.asarray(var_fit_rad2, np.float64) + bias**2 + (per_rad * turn_rad) ** 2
+    return np.minimum(np.rad2deg(np.sqrt(var)), np.asarray(PRIOR_RPY_DEG, np.float64))
+
+
+def chain_disagrees(rpy_fit_deg, rpy_guess_deg, prior_deg, sigma_data_deg) -> bool:
+    """Whether a window's data disagree with its chained prior: the chi-square of the three
+    angles' moves from the warm start over `CHAIN_BREAK_CHI2`. Per angle, with prior sigma
+    ``p`` and the data's own sigma ``s`` (``sigma_data``), a fit that combines them moves by
+    ``(x_data - x_0) p^2 / (p^2 + s^2)``, whose spread, where the prior is right, is
+    ``p^2 / sqrt(p^2 + s^2)``. An angle the window does not show (``s`` over 1000 ``p``)
+    does not count."""
+    d = (np.asarray(rpy_fit_deg) - np.asarray(rpy_guess_deg) + 180.0) % 360.0 - 180.0
+    p, s = np.asarray(prior_deg, np.float64), np.asarray(sigma_data_deg, np.float64)
+    seen = s < 1e3 * p
+    spread = p**2 / np.sqrt(p**2 + np.where(seen, s, 0.0) ** 2)
+    return float(np.sum(np.where(seen, d / spread, 0.0) ** 2)) > CHAIN_BREAK_CHI2
+
+
 def refit_drop(
     drop: pj.Drop,
     t0: float,
@@ -382,6 +432,7 @@ def refit_drop(
     *,
     log: StepLog | None = None,
     sensor_errors: str = "best",
+    chain: bool = True,
 ) -> RefitResult:
     """Euler-IC fits over the windows ``[t, t + every_s]``, ``t = t0, t0 + every_s, ...< t1``.
 
@@ -395,6 +446,8 @@ def refit_drop(
             first; a flight's biases are not the stationary span's, and a window's tilt takes
             up an accelerometer bias error of ``b / g`` rad); ``"stationary"``, the stationary
             span's biases alone, as the paper's loop (no best-method run: the quicker start).
+        chain: each window's prior from the fits before it (module docstring); False: every
+            window from the wide prior alone.
 
     Returns:
         :class:`RefitResult`.
@@ -472,6 +525,8 @@ def refit_drop(
     chain_rpy = [np.asarray(pj.rpy_from_quat(run.q_nb))[:n_head]]
     fixes_start = prep.events.exit + 0.5 if prep.events.exit is not None else lo
     fits, problems = [], []
+    wide = np.asarray(PRIOR_RPY_DEG, np.float64)
+    prior_rpy = wide  # deg, about the warm start: the chained prior
     for i, w0 in enumerate([*lead, *starts]):
         report = i >= len(lead)
         k = int(np.searchsorted(t, w0 - 1e-9))
@@ -503,14 +558,25 @@ def refit_drop(
                 fixes,
                 errors=errors,
                 lever_arm_b=lever,
-                prior_sigma_rpy_deg=PRIOR_RPY_DEG,
+                prior_sigma_rpy_deg=tuple(prior_rpy),
                 prior_sigma_v_m_s=PRIOR_V_M_S,
             )
             sigma_c = jnp.asarray(sigma_track[min(k, len(sigma_track) - 1)])
             exe = compiled.compile(problem, sigma_c)  # outside the fit's timing
+            rpy_guess = np.rad2deg(np.asarray(pj.rpy_from_quat(guess.q_nb)))
             t_fit, c_fit = time.perf_counter(), time.process_time()
             fit, seg, (sens, cov_c) = exe(problem, sigma_c)
             jax.block_until_ready((fit, seg, cov_c))
+            sigma_data = np.rad2deg(np.asarray(fit.uncertainty.sigma_data[:3]))
+            broken = bool(np.any(prior_rpy < wide)) and chain_disagrees(
+                np.rad2deg(np.asarray(fit.rpy)), rpy_guess, prior_rpy, sigma_data
+            )
+            if broken:  # the window disagrees with the chain: fitted again from the wide prior
+                prior_rpy = wide
+                wide_rad = jnp.asarray(np.deg2rad(wide))
+                problem = problem._replace(prior_sigma=problem.prior_sigma.at[:3].set(wide_rad))
+                fit, seg, (sens, cov_c) = exe(problem, sigma_c)
+                jax.block_until_ready((fit, seg, cov_c))
             ms = (time.perf_counter() - t_fit) * 1e3
             cpu_ms = (time.process_time() - c_fit) * 1e3  # all threads: a shared machine's
             var_fit = np.square(np.asarray(fit.uncertainty.sigma[:3]))
@@ -526,19 +592,25 @@ def refit_drop(
                     for name, sl in CORRECTION_GROUPS.items()
                 },
                 v_n=np.asarray(fit.v_n).tolist(),
-                yaw_observable=bool(fit.yaw_observable),
+                yaw_observable=_yaw_known(fit, var_fit + var_c, config, chain),
                 residual_rms_m_s=float(fit.rms),
                 reduced_chi2=float(fit.uncertainty.reduced_chi2),
                 iterations=int(fit.iterations),
                 ms=ms,
                 cpu_ms=cpu_ms,
+                prior_rpy_deg=prior_rpy.tolist(),
+                chain_broken=broken,
             )
+            if chain:
+                turn = float(np.sum(np.linalg.norm(np.asarray(window.dtheta_b), axis=1)))
+                prior_rpy = chained_prior(var_fit, sigma_c, every_s, turn)
         else:
             seg = mechanize(state, window, errors, block_size=config.block_size)
             rpy0 = np.rad2deg(np.asarray(pj.rpy_from_quat(state.q_nb)))
             entry.update(
                 rpy_deg=rpy0.tolist(), sigma_rpy_deg=[math.nan] * 3, ms=0.0, cpu_ms=0.0
             )  # coasting: the INS's angles, no fit
+            prior_rpy = wide  # the chain starts again
         if report:
             fits.append(entry)
             if entry["fitted"]:
@@ -559,9 +631,21 @@ def refit_drop(
             "gps_acquired": None if acq is None else acq + epoch,
             "epoch": epoch,
             "sensor_errors": sensor_errors,
+            "chain": chain,
         },
         problems=problems,
     )
+
+
+def _yaw_known(fit, var_rpy, config: cal.EulerFitConfig, chain: bool) -> bool:
+    """The fit's yaw-observable flag. Chained (the chained prior is already narrow, so the
+    fit's own test, against its prior, does not apply): the yaw is known, from this window or
+    the ones before it, its whole sigma (the fit's and the corrections', ``var_rpy`` rad^2)
+    under ``yaw_sigma_max_deg`` and under ``observable_fraction`` of `PRIOR_RPY_DEG`."""
+    if not chain:
+        return bool(fit.yaw_observable)
+    sigma = float(np.rad2deg(np.sqrt(var_rpy[2])))
+    return sigma <= min(config.yaw_sigma_max_deg, config.observable_fraction * PRIOR_RPY_DEG[2])
 
 
 def print_fits(result: RefitResult) -> None:
@@ -634,9 +718,12 @@ def refit_command(args: argparse.Namespace) -> int:
     drop = pj.load_drop(args.drop, repair=args.repair)
     log = StepLog(print)
     print(f"pdpas refit {args.drop}: windows of {args.every:g} s from {t0:g} to {t1:g} s")
-    options = (t0, t1, args.every, args.sensor_errors, bool(args.repair))
+    options = (t0, t1, args.every, args.sensor_errors, bool(args.repair), bool(args.no_chain))
     with _executables.remembered(_executables.drop_tag("refit", args.drop, options)):
-        result = refit_drop(drop, t0, t1, args.every, log=log, sensor_errors=args.sensor_errors)
+        result = refit_drop(
+            drop, t0, t1, args.every, log=log, sensor_errors=args.sensor_errors,
+            chain=not args.no_chain,
+        )  # fmt: skip
     print_fits(result)
     done = [f["ms"] for f in result.fits if f["fitted"]]
     warm = done[1:] if result.lead_in == 0 else done
@@ -652,6 +739,7 @@ def refit_command(args: argparse.Namespace) -> int:
             "every_s": args.every,
             "lead_in_fits": result.lead_in,
             "sensor_errors": result.info["sensor_errors"],
+            "chain": result.info["chain"],
             "compilations": result.compiles,
             "compile_s": result.compile_s,
             "fits": result.fits,
