@@ -162,7 +162,7 @@ def _parse_imports(name: str) -> set[str]:
 def module_source_hash(module: str) -> str:
     """SHA-256 of ``module``'s file and of every package module it imports, transitively (of
     their names and files' digests: each file is parsed and hashed once per process, however
-    many programs' closures hold it; 10 -> 1-3 ms per further program module)."""
+    many programs' closures hold it: ~10 ms -> under 1 ms per further program module)."""
     if module not in _module_hashes:
         modules = _modules()
         seen: set[str] = set()
