@@ -10,7 +10,8 @@ timings the command prints, and the compilation statistics the cache module coll
 (``PDPAS_COMPILE_STATS``: programs compiled or loaded, cache hits, seconds of tracing, lowering
 and XLA compilation, per program; the stored executables' load and compile seconds, per
 program). The children write and read their bytecode (``PYTHONDONTWRITEBYTECODE`` is dropped
-for them), as an installed package does.
+for them), as an installed package does. The Euler-IC re-fit step is read from the run's
+summary.json (0.1 ms; the printed log rounds to 10 ms).
 
 Run: ``python experiments/bench_cli.py`` (``--quick``: process and --compare only, one warm
 run). Writes ``experiments/results/bench_cli.json``. With ``--against TREE [--rounds N]``
@@ -126,6 +127,22 @@ def steps_cpu(out: Path) -> list[dict]:
     return []
 
 
+def _refits_from_summary(r: dict) -> None:
+    """The re-fit step's seconds from summary.json (0.1 ms; the printed log rounds to 10 ms),
+    where the run wrote them."""
+    refits = r["euler_refits"]
+    exact = {s["step"]: s["seconds"] for s in r["steps_cpu"] if "seconds" in s}
+    if refits is None:
+        return
+    total = next((v for k, v in exact.items() if REFITS.search(k)), None)
+    if total is None:
+        return
+    n = refits["count"]
+    programs = exact.get(REFIT_PROGRAMS, refits["programs_s"])
+    refits.update(total_s=total, per_fit_s=total / n, programs_s=programs,
+                  per_fit_with_programs_s=(total + (programs or 0.0)) / n)  # fmt: skip
+
+
 def simulate(work: Path, name: str, scenario: str, seed: int, cache: Path) -> Path:
     out = work / name
     if not (out / "drop.toml").exists():
@@ -146,6 +163,7 @@ def bench(name: str, args: list[str], work: Path, warm: int) -> dict:
         r = run_cli([*args, "--out", str(out)], cache, work / f"stats-{name}.json")
         r["cache"] = "empty" if i == 0 else "warm"
         r["steps_cpu"] = steps_cpu(out)
+        _refits_from_summary(r)
         runs.append(r)
         c = r["compile"]
         print(
