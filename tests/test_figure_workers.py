@@ -153,11 +153,13 @@ def test_a_lost_claim_table_leaves_every_figure_here(tmp_path):
 def test_a_failed_or_stalled_worker_leaves_its_figures_here(tmp_path, mode):
     r = _draw(tmp_path, mode)
     _same_files(tmp_path, r)
-    assert len(r["warnings"]) == 1 and "figure worker failed" in r["warnings"][0]
+    assert len(r["warnings"]) == 1 and "figures are drawn here" in r["warnings"][0]
     if mode == "raises":
+        assert "figure worker failed" in r["warnings"][0]
         assert "drawn in a worker" in r["warnings"][0]
-    else:  # ended after the straggler wait, not after its 60 s figure
-        assert "still drawing" in r["warnings"][0] and r["seconds"] < 20.0
+    else:  # ended after the straggler wait, not after its 60 s figure: slow, not failed
+        assert "figure worker was too slow (still drawing" in r["warnings"][0]
+        assert r["seconds"] < 20.0
     assert not r["worker_alive"]
 
 

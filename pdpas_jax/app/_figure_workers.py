@@ -199,9 +199,14 @@ def _send(conn, batch, error: list) -> None:
         error.append(e)
 
 
+_STILL_DRAWING = "still drawing"  # `FigureWorkers._answer`'s reason for a straggler
+
+
 def _failed(reason: str, jobs: list) -> None:
+    # a straggler is slow (a busy machine: the worker is niced), not broken
+    what = "was too slow" if reason.startswith(_STILL_DRAWING) else "failed"
     warnings.warn(
-        f"a figure worker failed ({reason}); its {len(jobs)} figures are drawn here",
+        f"a figure worker {what} ({reason}); its {len(jobs)} figures are drawn here",
         RuntimeWarning,
         stacklevel=3,
     )
@@ -315,7 +320,7 @@ class FigureWorkers:
             left = deadline - time.perf_counter()
             try:
                 if not conn.poll(max(left, 0.0)):
-                    return f"still drawing its {len(owned)} figures when the others were done"
+                    return f"{_STILL_DRAWING} its {len(owned)} figures when the others were done"
                 number, status, answer = conn.recv()
             except (EOFError, OSError) as e:
                 return f"its process ended ({e!r})"
