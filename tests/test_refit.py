@@ -257,3 +257,36 @@ def test_corrected_by_track_inverts_the_filters_sensor_model():
     ref = pj.correct_imu(imu, errors._replace(gyro_bias=bias[0], accel_bias=bias[1]))
     np.testing.assert_allclose(np.asarray(plain.dtheta_b), np.asarray(ref.dtheta_b), atol=1e-15)
     np.testing.assert_allclose(np.asarray(plain.dv_b), np.asarray(ref.dv_b), atol=1e-15)
+
+
+def _shared_log(name: str):
+    from pathlib import Path
+
+    for p in Path(__file__).resolve().parents:  # a git worktree sits deeper than the checkout
+        if (p / "shared" / "data" / name).is_dir():
+            return p / "shared" / "data" / name
+    return None
+
+
+PX4_LOG = _shared_log("px4-log376")
+
+
+@pytest.mark.skipif(PX4_LOG is None, reason="shared PX4 log not available")
+def test_refit_of_a_real_flight_across_a_logger_dropout(tmp_path, capsys):
+    # PX4 log 376 (../shared/data/px4-log376, BSD 3-clause, Lorenz Meier: see its LICENSE) has
+    # IMU dropouts of up to 2.2 s: refit bridges them as pdpas process does (it stopped with
+    # "IMU gap of 2.24158 s" before), with the stationary biases (run_best does not bridge)
+    folder = tmp_path / "px4"
+    assert main(["import", "px4", str(PX4_LOG), "--out", str(folder)]) == 0
+    out = tmp_path / "fits.json"
+    with pytest.warns(UserWarning, match="bridged IMU gaps"):
+        code = main(["refit", str(folder), "--window", "755:775", "--every", "5",
+                     "--json", str(out)])  # fmt: skip
+    assert code == 0, capsys.readouterr().err[-2000:]
+    doc = json.loads(out.read_text())
+    assert doc["sensor_errors"] == "stationary" and doc["chain"] is True
+    fits = [f for f in doc["fits"] if f["fitted"]]
+    assert len(fits) == 4  # 763.5-765.7 s is inside the second window: bridged, fitted
+    for f in fits:
+        assert np.all(np.isfinite(f["rpy_deg"])) and np.all(np.isfinite(f["sigma_rpy_deg"]))
+        assert abs(f["rpy_deg"][0]) < 20.0 and abs(f["rpy_deg"][1]) < 20.0  # a level flight

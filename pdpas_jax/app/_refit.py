@@ -8,7 +8,9 @@ with MATLAB's ``fminunc``. This is that loop as an interactive tool:
    IMU increments, events, stationary biases, initial conditions from the aircraft); with
    ``--sensor-errors best`` (the default) the best method is run once and its smoothed sensor
    errors correct every increment (:func:`corrected_by_track`); a forward INS is run from the
-   initial condition;
+   initial condition; a flight's logger dropouts are bridged as ``pdpas process`` bridges
+   them (up to 10 s), and the refit then uses the stationary biases (PX4 log 376: 28 fits
+   over 140 s, yaw 1.55 deg median from the best method's, before this an "IMU gap" error);
 2. the windows ``[t, t + every]`` for ``t = T0, T0 + every, ...`` below ``T1`` are fitted in
    order, each from a warm start: the previous window's fitted state carried through its
    window by the INS, with the position reset to the window's first GPS fix (lever arm
@@ -82,9 +84,10 @@ import pdpas_jax as pj
 
 from .._core.errors import DropError
 from .._core.mechanize import MECHANIZE_BLOCK_SECONDS, auto_block_size
+from .._data.gaps import bridge_gaps
 from . import _executables
 from ._paper import mechanize
-from ._prepare import prepare_drop
+from ._prepare import bridge_gaps_spans, prepare_drop
 from ._records import PRE_ROLL_S, pad_imu, slice_imu
 from ._sensor_model import sensor_prior
 from ._steps import StepLog
@@ -470,7 +473,10 @@ def refit_drop(
             f"--window start {t0:.3f} s is outside the processed IMU data "
             f"[{lo + epoch:.3f}, {hi + epoch:.3f}] s (the drop's clock; from first motion)"
         )
-    prep = prepare_drop(drop, log)
+    # A flight's logger dropouts, bridged as `pdpas process` bridges them (up to 10 s; a window
+    # across one fits the bridge's guessed increments); a drop without gaps is unchanged.
+    drop, gaps = bridge_gaps(drop)
+    prep = prepare_drop(drop, log)._replace(gaps=tuple(gaps))
     imu, errors = prep.imu, prep.errors
     if sensor_errors == "best" and any(not g.small for g in prep.gaps):
         # bridged IMU gaps (a flight's logger dropouts): run_best does not bridge them
@@ -715,7 +721,11 @@ def refit_command(args: argparse.Namespace) -> int:
     """``pdpas refit DROP --window T0:T1 [--every S] [--json FILE] [--plot FILE]``."""
     t_start = time.perf_counter()
     t0, t1 = parse_window(args.window)
-    drop = pj.load_drop(args.drop, repair=args.repair)
+    # As `pdpas process`: a flight's gaps are left in the record and bridged by refit_drop; a
+    # drop keeps its rule (gaps are an error, or filled up to 1 s with --repair).
+    drop = pj.load_drop(args.drop, repair=args.repair, allow_gaps=True)
+    if drop.settings.kind == "drop" and len(bridge_gaps_spans(drop)):
+        drop = pj.load_drop(args.drop, repair=args.repair)
     log = StepLog(print)
     print(f"pdpas refit {args.drop}: windows of {args.every:g} s from {t0:g} to {t1:g} s")
     options = (t0, t1, args.every, args.sensor_errors, bool(args.repair), bool(args.no_chain))
