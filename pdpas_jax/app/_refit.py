@@ -407,8 +407,9 @@ def chained_prior(var_fit_rad2, sigma_c, every_s: float, turn_rad: float) -> np.
     symmetric-misalignment sigmas over the angle ``turn_rad`` the body turned in the window
     (each the largest of its three axes), at most the wide prior `PRIOR_RPY_DEG`."""
     sig = np.asarray(sigma_c, np.float64)
-    bias = sig[0:3].max() * every_s
-    per_rad = sig[6:9].max() + sig[12:15].max() + sig[18:21].max()
+    gyro = {g: sig[sl][:3].max() for g, sl in CORRECTION_GROUPS.items()}  # each group: gyro, accel
+    bias = gyro["bias"] * every_s
+    per_rad = gyro["scale"] + gyro["misalignment"] + gyro["symmetric_misalignment"]
     var = np.asarray(var_fit_rad2, np.float64) + bias**2 + (per_rad * turn_rad) ** 2
     return np.minimum(np.rad2deg(np.sqrt(var)), np.asarray(PRIOR_RPY_DEG, np.float64))
 
